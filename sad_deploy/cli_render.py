@@ -55,11 +55,16 @@ def print_run(
     else:
         console.print(f"plan: {plan.status}: {plan.reason}")
     for a in energy.accountings:
-        value = f"{num(a.total_mj)} mJ" if a.total_mj is not None else f"{a.status} ({a.reason})"
+        bound = ">= " if a.lower_bound else ""
+        value = (
+            f"{bound}{num(a.total_mj)} mJ" if a.total_mj is not None else f"{a.status} ({a.reason})"
+        )
         console.print(f"energy [{a.method}]: {value}", markup=False)
     if latency.total_s is not None:
+        bound = ">= " if latency.excluded else ""
         console.print(
-            f"latency: {num(latency.total_s)} s per plan, critical core {latency.critical_core}"
+            f"latency: {bound}{num(latency.total_s)} s per plan, "
+            f"critical core {latency.critical_core}"
         )
     else:
         console.print(f"latency: {latency.status} ({latency.reason})", markup=False)
@@ -91,15 +96,13 @@ def print_layers(console: Console, graph: Graph, report: CompileReport | None) -
 def _onnx(graph: Graph, out: Path) -> str:
     from sad_deploy.export import export_onnx
 
-    rep = export_onnx(graph, out)
-    return f"wrote {out}: {rep.onnx_nodes} ONNX nodes, {len(rep.cut)} IR nodes cut"
+    return export_onnx(graph, out).summary()
 
 
 def _nir(graph: Graph, out: Path) -> str:
     from sad_deploy.export import export_nir
 
-    _, log = export_nir(graph, out)
-    return f"wrote {out}: {len(log.exported)} IR nodes exported, {len(log.cut)} cut"
+    return export_nir(graph, out)[1].summary()
 
 
 EXPORT_FORMATS: Mapping[str, Callable[[Graph, Path], str]] = MappingProxyType(

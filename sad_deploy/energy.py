@@ -12,10 +12,12 @@ Profile accounting (`estimate`), in pJ per event, reported in mJ:
     static   = P_static [mW] * units (chips or cores used) * latency [s]
 
 A profile value is needed only when its count is non-zero; a needed null raises `ProfileError`
-(or is taken from an explicit `fallback` profile and flagged), never read as 0.
+(or is taken from an explicit `fallback` profile and flagged), never read as 0. With
+``unknown="exclude"`` the charge is left out instead and named in `excluded`, so the total is a
+stated lower bound (for example chip-to-chip hops, whose cost no vendor publishes).
 
-Literature accountings at 45 nm (`paper_formula`, `exact_45nm`, `ann_counterpart`) use
-`HOROWITZ_45NM`: E_MAC = 4.6 pJ (fp32 multiply 3.7 + add 0.9), E_AC = 0.9 pJ (fp32 add).
+Literature accountings at 45 nm (`paper_formula`, `exact_45nm`, `ann_counterpart`) live in
+`sad_deploy.energy_45nm` and are re-exported here.
 """
 
 from __future__ import annotations
@@ -27,34 +29,30 @@ from types import MappingProxyType
 from typing import Any, Final, Literal
 
 from sad_deploy.counts import OpCounts, plain
+from sad_deploy.energy_45nm import (
+    HOROWITZ_45NM,
+    PJ_PER_MJ,
+    Costs45nm,
+    LayerRecord,
+    LiteratureEnergy,
+    ann_counterpart,
+    costs_45nm,
+    exact_45nm,
+    paper_formula,
+    paper_formula_from_layers,
+    paper_sops,
+)
 from sad_deploy.errors import ConfigError, ProfileError
 from sad_deploy.hwprofile import HardwareProfile, Quantity
 
-PJ_PER_MJ: Final = 1e9
 TERMS: Final = ("synaptic", "neuron", "routing", "host", "static")
 FLAGGED_KINDS: Final = ("est", "derived")
 """Kinds of number a report must list as our own estimate or arithmetic."""
 
 MacSite = Literal["chip", "core", "host"]
+Unknown = Literal["raise", "exclude"]
+"""What a needed null profile value does: raise `ProfileError`, or leave its charge out."""
 StaticBasis = Literal["chip", "core"]
-
-
-@dataclass(frozen=True, slots=True)
-class Costs45nm:
-    """The 45 nm fp32 constants of the SNN energy literature, with their source."""
-
-    mac_pj: float
-    ac_pj: float
-    source: str
-
-
-HOROWITZ_45NM: Final = Costs45nm(
-    mac_pj=4.6,
-    ac_pj=0.9,
-    source="Horowitz, ISSCC 2014 (45 nm, 0.9 V): fp32 multiply 3.7 pJ + add 0.9 pJ = E_MAC, "
-    "fp32 add 0.9 pJ = E_AC; as used by Yao et al., Spike-driven Transformer (NeurIPS 2023) "
-    "and the SAD paper (NeurIPS 2024)",
-)
 
 
 @dataclass(frozen=True, slots=True)
@@ -98,16 +96,26 @@ class Ledger:
         profile: HardwareProfile,
         terms: Iterable[str],
         fallback: HardwareProfile | None = None,
+        unknown: Unknown = "raise",
     ) -> None:
-        self.profile, self.fallback = profile, fallback
+        self.profile, self.fallback, self.unknown = profile, fallback, unknown
         self.totals: dict[str, float] = dict.fromkeys(terms, 0.0)
         self._used: dict[tuple[str, str], FieldUse] = {}
+        self._excluded: dict[str, float] = {}
 
     def value(self, path: str, count: float, term: str, why: str) -> float:
-        """The value at `path`, recording `count` uses of it under `term`."""
+        """The value at `path`, recording `count` uses of it under `term`.
+
+        An unknown value in "exclude" mode counts as 0 here, but only together with an entry
+        in `excluded`, so whatever sums it is reported as a lower bound.
+        """
         try:
             q, fb = cost_field(self.profile, path, self.fallback)
         except ProfileError as err:
+            if self.unknown == "exclude":
+                what = f"{term}: {why} ({path})"
+                self._excluded[what] = self._excluded.get(what, 0.0) + count
+                return 0.0
             raise ProfileError(
                 f"{err}; it is needed for {count:g} {why} (or pass an explicit fallback profile)"
             ) from err
@@ -126,6 +134,15 @@ class Ledger:
     def used(self) -> tuple[FieldUse, ...]:
         """The values used, in first-use order."""
         return tuple(self._used.values())
+
+    @property
+    def excluded(self) -> tuple[str, ...]:
+        """One line per charge left out because its profile value is unknown."""
+        name = self.profile.name
+        return tuple(
+            f"{what}: {count:g} events not charged, the value is null in {name}"
+            for what, count in self._excluded.items()
+        )
 
 
 @dataclass(frozen=True, slots=True)
@@ -184,6 +201,8 @@ class EnergyReport:
     fields_used: tuple[FieldUse, ...]
     excluded: tuple[str, ...]
     """Terms left out of the total, each with the reason (so the total is a lower bound)."""
+    unknown: tuple[str, ...]
+    """The entries of `excluded` left out because their profile value is null."""
     mac_site: MacSite
     static_basis: StaticBasis | None
     latency_s: float | None
@@ -209,6 +228,7 @@ def estimate(
     barriers: int = 0,
     site: MacSite | None = None,
     fallback: HardwareProfile | None = None,
+    unknown: Unknown = "raise",
 ) -> EnergyReport:
     """Energy of `counts` (one plan) on `profile`; see the module docstring for the terms.
 
@@ -219,7 +239,7 @@ def estimate(
     """
     site = site or mac_site(profile)
     rule = MAC_RULES[site]
-    led = Ledger(profile, TERMS, fallback)
+    led = Ledger(profile, TERMS, fallback, unknown)
     for term, event, count_field in _EVENTS:
         led.charge(term, f"energy.{event}_pj", getattr(counts, count_field), count_field)
     led.charge("synaptic", f"energy.{rule.event}_pj", rule.on_core(counts), f"MACs on {site}")
@@ -238,7 +258,8 @@ def estimate(
         total_mj=math.fsum(breakdown.values()),
         breakdown_mj=MappingProxyType(breakdown),
         fields_used=led.used,
-        excluded=excluded,
+        excluded=led.excluded + excluded,
+        unknown=led.excluded,
         mac_site=site,
         static_basis=basis,
         latency_s=latency_s,
@@ -278,122 +299,27 @@ def _excluded(profile: HardwareProfile, latency_s: float | None, barriers: int) 
     return tuple(out)
 
 
-# ---- literature accountings at 45 nm ----------------------------------------------------------
-
-
-@dataclass(frozen=True, slots=True)
-class LiteratureEnergy:
-    """A literature-style energy figure: total, terms and the operation counts behind them."""
-
-    method: str
-    total_mj: float
-    terms_mj: Mapping[str, float]
-    ops: Mapping[str, float]
-    constants: Costs45nm
-
-    def to_dict(self) -> dict[str, Any]:
-        """JSON-ready form for the report layer."""
-        return dict(plain(self))
-
-
-@dataclass(frozen=True, slots=True)
-class LayerRecord:
-    """One synapse layer for the paper formula.
-
-    `dense_ops`: dense FLOPs (MACs) of one time step; `input_firing_rate`: mean spikes per
-    input element per step; `steps`: time steps it runs (a real-input first layer computed once
-    and repeated has steps=1); `is_first_layer`: charged at E_MAC on its dense FLOPs.
-    """
-
-    dense_ops: int
-    input_firing_rate: float
-    steps: int
-    is_first_layer: bool = False
-
-
-def costs_45nm(profile: HardwareProfile | None = None) -> Costs45nm:
-    """The 45 nm constants: `HOROWITZ_45NM`, or read from `profile` and checked to agree."""
-    if profile is None:
-        return HOROWITZ_45NM
-    mac, ac = profile.require("energy.mac_pj"), profile.require("energy.ac_pj")
-    ref = HOROWITZ_45NM
-    if not (math.isclose(mac, ref.mac_pj) and math.isclose(ac, ref.ac_pj)):
-        raise ProfileError(
-            f"{profile.name}: energy.mac_pj={mac:g} and energy.ac_pj={ac:g} differ from the "
-            f"literature's E_MAC={ref.mac_pj:g} / E_AC={ref.ac_pj:g} pJ; literature accountings "
-            "need the fp32 45 nm values (use abstract-45nm or no profile)"
-        )
-    src = profile.source_of("energy.mac_pj") or profile.name
-    return Costs45nm(mac_pj=mac, ac_pj=ac, source=f"profile {profile.name}: {src}")
-
-
-def _literature(
-    method: str, c: Costs45nm, terms: dict[str, tuple[float, float]]
-) -> LiteratureEnergy:
-    """Build a result from term -> (operations, pJ per operation)."""
-    mj = {t: ops * pj / PJ_PER_MJ for t, (ops, pj) in terms.items()}
-    return LiteratureEnergy(
-        method=method,
-        total_mj=math.fsum(mj.values()),
-        terms_mj=MappingProxyType(mj),
-        ops=MappingProxyType({t: ops for t, (ops, _) in terms.items()}),
-        constants=c,
-    )
-
-
-def paper_sops(layers: Iterable[LayerRecord]) -> tuple[float, float]:
-    """(first-layer FLOPs, SOPs) with SOPs = sum of fr x T x FLOPs over the other layers."""
-    first = sops = 0.0
-    for i, layer in enumerate(layers):
-        if not 0.0 <= layer.input_firing_rate <= 1.0 or layer.steps < 0 or layer.dense_ops < 0:
-            raise ConfigError(
-                f"layer record {i}: expected dense_ops >= 0, steps >= 0 and a firing rate in "
-                f"[0, 1], got {layer}"
-            )
-        if layer.is_first_layer:
-            first += layer.dense_ops * layer.steps
-        else:
-            sops += layer.input_firing_rate * layer.steps * layer.dense_ops
-    return first, sops
-
-
-def paper_formula(
-    first_layer_flops: float, sops: float, *, profile: HardwareProfile | None = None
-) -> LiteratureEnergy:
-    """The SAD paper's recipe: E = E_MAC x first-layer FLOPs + E_AC x SOPs."""
-    c = costs_45nm(profile)
-    terms = {"first_layer_mac": (first_layer_flops, c.mac_pj), "sop": (sops, c.ac_pj)}
-    return _literature("paper_formula", c, terms)
-
-
-def paper_formula_from_layers(
-    layers: Iterable[LayerRecord], *, profile: HardwareProfile | None = None
-) -> LiteratureEnergy:
-    """`paper_formula` on per-layer records (see `paper_sops`)."""
-    return paper_formula(*paper_sops(layers), profile=profile)
-
-
-def exact_45nm(
-    counts: OpCounts,
-    *,
-    macs: Literal["dense", "effective"] = "dense",
-    profile: HardwareProfile | None = None,
-) -> LiteratureEnergy:
-    """Our per-tensor counts at 45 nm: E_MAC x MACs (dense or effective) + E_AC x ACs
-    + E_MAC x host FLOPs."""
-    c = costs_45nm(profile)
-    mac_count = counts.mac_dense if macs == "dense" else counts.mac_effective
-    terms = {
-        "mac": (float(mac_count), c.mac_pj),
-        "ac": (float(counts.ac), c.ac_pj),
-        "host": (float(counts.host_flops), c.mac_pj),
-    }
-    return _literature(f"exact_45nm_{macs}", c, terms)
-
-
-def ann_counterpart(
-    total_dense_ops: float, *, profile: HardwareProfile | None = None
-) -> LiteratureEnergy:
-    """The same network as an ANN: every synapse op a MAC, E = E_MAC x all FLOPs."""
-    c = costs_45nm(profile)
-    return _literature("ann_counterpart", c, {"mac": (total_dense_ops, c.mac_pj)})
+__all__ = [
+    "FLAGGED_KINDS",
+    "HOROWITZ_45NM",
+    "MAC_RULES",
+    "PJ_PER_MJ",
+    "TERMS",
+    "Costs45nm",
+    "EnergyReport",
+    "FieldUse",
+    "LayerRecord",
+    "Ledger",
+    "LiteratureEnergy",
+    "MacRule",
+    "Unknown",
+    "ann_counterpart",
+    "cost_field",
+    "costs_45nm",
+    "estimate",
+    "exact_45nm",
+    "mac_site",
+    "paper_formula",
+    "paper_formula_from_layers",
+    "paper_sops",
+]

@@ -34,7 +34,15 @@ from types import MappingProxyType
 from typing import Final, Protocol, overload, runtime_checkable
 
 from sad_deploy.counts import OpCounts
-from sad_deploy.energy import MAC_RULES, FieldUse, Ledger, MacSite, cost_field, mac_site
+from sad_deploy.energy import (
+    MAC_RULES,
+    FieldUse,
+    Ledger,
+    MacSite,
+    Unknown,
+    cost_field,
+    mac_site,
+)
 from sad_deploy.errors import ExecutionError, PartitionError, ProfileError
 from sad_deploy.hwprofile import Barrier, HardwareProfile
 from sad_deploy.latency_report import LatencyReport, StepTime
@@ -204,12 +212,17 @@ def estimate_steps(
     host_flops: float = 0,
     site: MacSite | None = None,
     fallback: HardwareProfile | None = None,
+    unknown: Unknown = "raise",
 ) -> LatencyReport:
-    """Latency of one plan from per-core, per-step counts (see the module docstring)."""
+    """Latency of one plan from per-core, per-step counts (see the module docstring).
+
+    ``unknown="exclude"`` leaves out the time of events whose per-event latency is null and
+    lists them in `excluded` (the total is then a lower bound), instead of raising.
+    """
     site = site or mac_site(profile)
     n_steps = _check_rows(per_core_steps)
     tiles, chips = _chip_use(profile, sorted(per_core_steps), tiles_used, chips_used)
-    led, events = Ledger(profile, PARTS, fallback), Ledger(profile, PARTS, fallback)
+    led, events = (Ledger(profile, PARTS, fallback, unknown) for _ in range(2))
     clock, uses = _CLOCKS[profile.timestep.mode](profile, led, tiles, chips, n_steps)
     total = sum((c for row in per_core_steps.values() for c in row), OpCounts())
     notes: list[str] = []
@@ -227,7 +240,7 @@ def estimate_steps(
     notes += host_notes + _overruns(profile, steps, clock)
     uses += [*led.used, *events.used] if unit is not None else led.used
     parts = _Parts(profile, tiles, chips, host_ops, host_s, unit is not None)
-    return _report(parts, steps, per_core, uses, notes)
+    return _report(parts, steps, per_core, uses, notes, led.excluded + events.excluded)
 
 
 def _steps(
@@ -281,6 +294,7 @@ def _report(
     per_core: dict[int, float],
     uses: list[FieldUse],
     notes: list[str],
+    excluded: tuple[str, ...],
 ) -> LatencyReport:
     wins = Counter(s.critical_core for s in steps if s.critical_core is not None)
     critical = max(wins, key=lambda k: (wins[k], per_core[k], -k)) if wins else None
@@ -306,6 +320,7 @@ def _report(
         chips_used=parts.chips,
         fields_used=tuple(uses),
         notes=tuple(notes),
+        excluded=excluded,
     )
 
 
@@ -343,6 +358,8 @@ def estimate_run(
     profile: HardwareProfile,
     *,
     host_flops: float | None = None,
+    fallback: HardwareProfile | None = None,
+    unknown: Unknown = "raise",
 ) -> LatencyReport:
     """`estimate_steps` on a run result and its placement (host_flops: given, or the result's)."""
     if host_flops is None:
@@ -353,6 +370,8 @@ def estimate_run(
         tiles_used=placement.tiles_used,
         chips_used=placement.chips_used,
         host_flops=host_flops,
+        fallback=fallback,
+        unknown=unknown,
     )
 
 

@@ -46,6 +46,8 @@ class LatencyReport:
     chips_used: int
     fields_used: tuple[FieldUse, ...]
     notes: tuple[str, ...]
+    excluded: tuple[str, ...] = ()
+    """Events whose time is left out because the profile's value is null (total: lower bound)."""
 
     @property
     def host_s(self) -> float | None:

@@ -11,7 +11,8 @@
 - Graded spikes: `calibrate_graded`, `quantize_graded`.
 - Graphs: `numerics_from_profile`, `calibrate_graph`, `quantize_graph` -> `QuantizedGraph`
   (spec table in `sad_deploy.quant.qspec`), `run_quantized` -> `QuantizedRun` (the bit-exact
-  integer reference), `quantization_report` -> `QuantReport`.
+  integer reference), `quantization_report` -> `QuantReport`; `save_quantized` /
+  `load_quantized` (a directory: graph + JSON spec table).
 """
 
 from __future__ import annotations
@@ -70,6 +71,7 @@ from sad_deploy.quant.qspec import (
     SynapseSpec,
 )
 from sad_deploy.quant.reference import QuantizedRun, convert, run_quantized
+from sad_deploy.quant.store import load_quantized, save_quantized
 from sad_deploy.quant.weights import (
     ErrorStats,
     QuantizedBias,
@@ -124,6 +126,7 @@ __all__ = [
     "int_linear",
     "is_integer",
     "lif_params_to_int",
+    "load_quantized",
     "loihi",
     "numerics_from_profile",
     "quantization_report",
@@ -133,6 +136,7 @@ __all__ = [
     "quantize_weights",
     "run_quantized",
     "saturate_bits",
+    "save_quantized",
     "shift_left",
     "split_groups",
     "wrap_bits",

@@ -25,6 +25,9 @@ ARTIFACT_FILES = (
     "config.yaml",
     "graph/graph.json",
     "graph/params.safetensors",
+    "quantized/quantization.json",
+    "quantized/graph/graph.json",
+    "quantized/graph/params.safetensors",
     "placement.json",
     "outputs.safetensors",
     "report.json",
@@ -77,6 +80,15 @@ def test_report_json_validates_against_its_schema(artifact: Path) -> None:
     for a in report.energy.accountings:  # a number, or a reason and no number
         assert (a.total_mj is not None) == (a.status == "ok"), a
         assert a.total_mj is not None or a.reason
+    # The default model spans several loihi2 chips, and nobody publishes what a chip-to-chip
+    # hop costs: the profile figures are then stated lower bounds naming that term.
+    prof = next(a for a in report.energy.accountings if a.method == "profile")
+    lat = report.latency
+    assert prof.total_mj is not None and prof.total_mj > 0 and lat.total_s is not None
+    if report.placement.chips_used > 1:
+        assert prof.lower_bound and any("hop_chip_pj" in e for e in report.energy.excluded)
+        assert any("hop_chip_ns" in e for e in lat.excluded)
+    assert any(s.name == "execute" and "integer numerics" in s.detail for s in report.stages)
     assert report.placement.cores_used == len(report.placement.cores.core)
     assert report.plan.status == "ok" and len(report.plan.final_traj) == 6
     assert any(r.firing_rate is not None for r in report.layers)
@@ -118,20 +130,7 @@ def test_inspect_artifact_shows_the_ir_and_layers(artifact: Path) -> None:
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize(
-    "fmt",
-    [
-        "nir",
-        pytest.param(
-            "onnx",
-            marks=pytest.mark.xfail(
-                reason="export_onnx emits an ONNX Max on bool tensors for the SAD graph "
-                "(onnx InferenceError); an exporter bug, kept as a traceback by the CLI",
-                strict=False,
-            ),
-        ),
-    ],
-)
+@pytest.mark.parametrize("fmt", ["nir", "onnx"])
 def test_export_of_an_artifact(artifact: Path, tmp_path: Path, fmt: str) -> None:
     out = tmp_path / f"m.{fmt}"
     result = runner.invoke(app, ["export", fmt, str(artifact), "--out", str(out)])

@@ -97,6 +97,18 @@ def test_needed_null_is_refused_never_zero() -> None:
         energy.estimate(OpCounts(), load_profile("loihi1"), barriers=4)
 
 
+def test_unknown_exclude_leaves_out_only_the_null_charge_and_says_so() -> None:
+    p = load_profile("loihi2")
+    counts = OpCounts(chip_crossings=3, hops_ew=1)
+    r = energy.estimate(counts, p, unknown="exclude")
+    # The known hop is charged in full; the 3 crossings are named, not priced.
+    assert r.total_mj == pytest.approx(energy.estimate(OpCounts(hops_ew=1), p).total_mj)
+    (line,) = r.unknown
+    assert "energy.hop_chip_pj" in line and "3 events" in line and "loihi2" in line
+    assert line in r.excluded
+    assert energy.estimate(OpCounts(hops_ew=1), p, unknown="exclude").unknown == ()
+
+
 def test_explicit_fallback_is_used_and_flagged() -> None:
     fb = _with_energy(
         load_profile("abstract-45nm"), hop_chip_pj=Quantity(v=50, kind="est", src="H14")

@@ -137,6 +137,17 @@ def test_refusals() -> None:
         latency.estimate({0: [OpCounts(ac=1)]}, no_syn)
 
 
+def test_unknown_exclude_times_the_known_events_and_lists_the_rest() -> None:
+    no_syn = _update(load_profile("loihi1"), "latency", synop_ns=None)
+    rows = {0: [OpCounts(ac=5, neuron_updates_active=2)]}
+    bound = latency.estimate_steps(rows, no_syn, unknown="exclude")
+    without_ac = latency.estimate({0: [OpCounts(neuron_updates_active=2)]}, no_syn)
+    assert bound.total_s == pytest.approx(without_ac.total_s)
+    (line,) = bound.excluded
+    assert "latency.synop_ns" in line and "5 events" in line
+    assert latency.estimate({0: [OpCounts(neuron_updates_active=2)]}, no_syn).excluded == ()
+
+
 @dataclass(frozen=True)
 class _Result:
     per_core_steps: Mapping[int, Sequence[OpCounts]]

@@ -21,7 +21,6 @@ from sad_deploy.pipeline import (
 )
 from sad_deploy.pipeline.artifact import write_atomically
 from sad_deploy.pipeline.layers import paper_records
-from sad_deploy.pipeline.optional import Optional
 
 
 def test_dense_flops_of_a_conv_counts_every_product_and_step() -> None:
@@ -100,10 +99,3 @@ def test_open_artifact_says_what_to_run(tmp_path: Path) -> None:
         open_artifact(tmp_path / "nothing")
     with pytest.raises(ArtifactError, match="not a sad-deploy artifact"):
         open_artifact(tmp_path)
-
-
-def test_optional_stage_reports_a_missing_function() -> None:
-    missing = Optional("sad_deploy.errors", "no_such_function")
-    assert missing.get() is None
-    assert "sad_deploy.errors.no_such_function is not implemented" in missing.missing()
-    assert Optional("sad_deploy.pipeline", "calibrate").get() is calibrate

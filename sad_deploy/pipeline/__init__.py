@@ -19,14 +19,11 @@ from sad_deploy.pipeline.compile import (
 from sad_deploy.pipeline.inputs import Calibration, calibrate, graph_inputs
 from sad_deploy.pipeline.layers import dense_flops, first_layers, total_flops
 from sad_deploy.pipeline.model import ModelSource, load_model, resolve_model, scene_for
-from sad_deploy.pipeline.optional import EXECUTOR_RUN, QUANTIZE_GRAPH
 from sad_deploy.pipeline.run import RunSummary, graph_of, run_artifact
 
 __all__ = [
     "DEFAULT_OUT",
     "DEFAULT_PROFILE",
-    "EXECUTOR_RUN",
-    "QUANTIZE_GRAPH",
     "Artifact",
     "Calibration",
     "CompileOptions",

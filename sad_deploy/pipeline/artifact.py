@@ -6,6 +6,7 @@ Layout::
     config.yaml            the model config
     graph/graph.json       the IR (ir.save) ...
     graph/params.safetensors   ... and its parameters
+    quantized/             the quantized graph the executor ran (quant.save_quantized)
     placement.json         Placement.save
     outputs.safetensors    the run's graph outputs (BEV maps, trajectories)
     report.json            CompileReport (deterministic bytes)
@@ -35,11 +36,13 @@ from safetensors.torch import load_file, save_file
 from sad_deploy import ir
 from sad_deploy.errors import ArtifactError
 from sad_deploy.partition import Placement
+from sad_deploy.quantize import QuantizedGraph, load_quantized
 from sad_deploy.report.model import CompileReport, schema_json
 
 ARTIFACT_SCHEMA = "sad_deploy.artifact/1"
 MANIFEST = "artifact.json"
 GRAPH_DIR = "graph"
+QUANTIZED_DIR = "quantized"
 PLACEMENT = "placement.json"
 OUTPUTS = "outputs.safetensors"
 REPORT_JSON = "report.json"
@@ -121,6 +124,10 @@ class Artifact:
     def graph(self) -> ir.Graph:
         """The compiled IR graph."""
         return ir.load(self.path / GRAPH_DIR)
+
+    def quantized(self) -> QuantizedGraph:
+        """The quantized graph the compile executed."""
+        return load_quantized(self.path / QUANTIZED_DIR)
 
     def placement(self) -> Placement:
         """The placement."""

@@ -10,6 +10,7 @@ import torch
 from sad_deploy import ir
 from sad_deploy.pipeline import artifact as art
 from sad_deploy.pipeline.compile import CompileOptions, CompileResult, Observer, compile_model
+from sad_deploy.quantize import save_quantized
 from sad_deploy.report import CompileReport, render_figures, render_html, render_markdown
 
 DEFAULT_OUT = Path("build")
@@ -51,6 +52,7 @@ def write_artifact(result: CompileResult, options: CompileOptions, out: Path) ->
         (d / art.MANIFEST).write_text(art.dump_json(_manifest(options)))
         (d / art.CONFIG).write_text(result.config_yaml)
         ir.save(result.graph, d / art.GRAPH_DIR)
+        save_quantized(result.quantized, d / art.QUANTIZED_DIR)
         result.placement.save(d / art.PLACEMENT)
         art.write_outputs(result.outputs, d / art.OUTPUTS)
         (d / art.REPORT_JSON).write_text(result.report.to_json())

@@ -2,9 +2,9 @@
 
 Stages, in order: load, trace, passes, calibrate (float reference run on the scene: firing
 rates for the partitioner), partition (before the slower quantizer, so that a model that does
-not fit fails fast), quantize, execute, estimate. A stage
-whose implementation is missing is recorded as "not available" and the numbers that need it
-stay empty. A `SadDeployError` from any stage propagates (the CLI prints it and exits 2).
+not fit fails fast), quantize, execute (the quantized graph: the profile's integers on integer
+chips, float on float ones), estimate. A `SadDeployError` from any stage propagates (the CLI
+prints it and exits 2).
 """
 
 from __future__ import annotations
@@ -12,15 +12,16 @@ from __future__ import annotations
 import time
 from collections.abc import Iterator, Mapping
 from contextlib import AbstractContextManager, contextmanager, nullcontext
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Protocol
 
 import torch
 
 from sad_deploy import __version__
 from sad_deploy.data.synthetic import Sample
 from sad_deploy.errors import SadDeployError
+from sad_deploy.executor import RunResult, run
 from sad_deploy.hwprofile import HardwareProfile, load_profile
 from sad_deploy.ir import Graph
 from sad_deploy.partition import Placement, partition
@@ -36,8 +37,8 @@ from sad_deploy.pipeline.model import (
     scene_for,
     sha256_of,
 )
-from sad_deploy.pipeline.optional import EXECUTOR_RUN, QUANTIZATION_REPORT, QUANTIZE_GRAPH
 from sad_deploy.pipeline.sections import graph_summary, placement_section, plan_section
+from sad_deploy.quantize import QuantizedGraph, QuantReport, quantization_report, quantize_graph
 from sad_deploy.report.model import (
     CompileReport,
     ModelInfo,
@@ -92,7 +93,7 @@ class CompileResult:
     config_yaml: str
     profile: HardwareProfile
     timings: Mapping[str, float]
-    quantized: Any | None = None
+    quantized: QuantizedGraph
 
 
 @dataclass
@@ -114,7 +115,7 @@ class StageLog:
         self.stages.append(StageRecord(name=name, status=status, detail=detail))
 
 
-def _layer_errors(rep: Any) -> dict[str, float]:
+def _layer_errors(rep: QuantReport) -> dict[str, float]:
     """Node -> weight relative error (synapses) or spike mismatch fraction (neurons)."""
     out: dict[str, float] = {}
     for layer in rep.layers:
@@ -126,7 +127,7 @@ def _layer_errors(rep: Any) -> dict[str, float]:
     return out
 
 
-def _quant_summary(rep: Any, qgraph: Any) -> dict[str, float | int | str]:
+def _quant_summary(rep: QuantReport, qgraph: QuantizedGraph) -> dict[str, float | int | str]:
     summary: dict[str, float | int | str] = {
         "numerics": type(qgraph.numerics).__name__,
         "core layers": len(qgraph.specs),
@@ -139,62 +140,44 @@ def _quant_summary(rep: Any, qgraph: Any) -> dict[str, float | int | str]:
         summary["segmentation IoU vs float"] = float(rep.segmentation_iou)
     if rep.trajectory_l2_m is not None:
         summary["trajectory L2 vs float [m]"] = float(rep.trajectory_l2_m)
+    notes = "; ".join(rep.notes)
+    if notes:
+        summary["notes"] = notes
     return summary
 
 
 def _quantize(
     graph: Graph, profile: HardwareProfile, inputs: Mapping[str, torch.Tensor], log: StageLog
-) -> tuple[Any | None, QuantizationSection]:
+) -> tuple[QuantizedGraph, QuantizationSection]:
     """Quantize on the calibration scene and compare the integer run with the float one."""
-    fn, report_fn = QUANTIZE_GRAPH.get(), QUANTIZATION_REPORT.get()
-    if fn is None or report_fn is None:
-        reason = (QUANTIZE_GRAPH if fn is None else QUANTIZATION_REPORT).missing()
-        log.record("quantize", "not available", reason)
-        return None, QuantizationSection(
-            status="not available", reason=reason, summary={}, layer_errors={}
-        )
-    qgraph = fn(graph, profile, [inputs])
-    rep = report_fn(qgraph, graph, inputs)
-    errors = _layer_errors(rep)
+    qgraph = quantize_graph(graph, profile, [inputs])
+    rep = quantization_report(qgraph, graph, inputs)
     log.record(
-        "quantize",
-        "ok",
-        f"{len(qgraph.specs)} core nodes in {type(qgraph.numerics).__name__}; the executor runs "
-        "the float graph (integer execution is the quantizer's reference run)",
+        "quantize", "ok", f"{len(qgraph.specs)} core nodes in {type(qgraph.numerics).__name__}"
     )
-    summary = _quant_summary(rep, qgraph)
-    notes = "; ".join(rep.notes)
-    if notes:
-        summary["notes"] = notes
-    return qgraph, QuantizationSection(
-        status="ok", reason=None, summary=summary, layer_errors=errors
+    section = QuantizationSection(
+        status="ok",
+        reason=None,
+        summary=_quant_summary(rep, qgraph),
+        layer_errors=_layer_errors(rep),
     )
+    return qgraph, section
 
 
 def execute_stage(
-    graph: Any,
+    graph: Graph | QuantizedGraph,
     inputs: Mapping[str, torch.Tensor],
     placement: Placement,
     profile: HardwareProfile,
     backend: str,
     log: StageLog,
-) -> Any | None:
-    """Run the executor on the placed graph, or record why it could not run."""
-    run = EXECUTOR_RUN.get()
-    if run is None:
-        log.record("execute", "not available", EXECUTOR_RUN.missing())
-        return None
-    try:
-        result = run(graph, inputs, placement=placement, backend=backend, profile=profile)
-    except ImportError as exc:  # a half-installed executor: say so instead of crashing
-        log.record("execute", "not available", f"{EXECUTOR_RUN.qualname} is incomplete: {exc}")
-        return None
-    log.record("execute", "ok", f"{backend} backend: {result.counts.n_steps} global time steps")
+) -> RunResult:
+    """Run the executor on the placed (quantized) graph."""
+    result = run(graph, inputs, placement=placement, backend=backend, profile=profile)  # type: ignore[arg-type]
+    kind = "integer" if isinstance(graph, QuantizedGraph) and not graph.is_identity else "float"
+    steps = result.counts.n_steps
+    log.record("execute", "ok", f"{backend} backend, {kind} numerics: {steps} global time steps")
     return result
-
-
-def _missing(log: StageLog, stage: str) -> str:
-    return next((s.detail for s in log.stages if s.name == stage and s.status != "ok"), "")
 
 
 def _bev_bounds(model: SAD) -> list[list[float]]:
@@ -278,20 +261,20 @@ def compile_model(options: CompileOptions, observer: Observer | None = None) -> 
     with log.stage("quantize", f"quantizing for {ld.profile.name}"):
         quantized, quant = _quantize(graph, ld.profile, inputs, log)
     with log.stage("execute", f"running the executor ({options.backend})"):
-        run = execute_stage(graph, inputs, placement, ld.profile, options.backend, log)
+        result = execute_stage(quantized, inputs, placement, ld.profile, options.backend, log)
     with log.stage("estimate", "energy and latency"):
         est = estimate_plan(
             graph,
             calib,
-            run,
+            result,
             placement,
             ld.profile,
-            missing_reason=_missing(log, "execute"),
             fallback=ld.fallback,
         )
     for err in est.errors:
         log.record("estimate", "error", err)
-    return _finish(options, ld, traced, graph, calib, quantized, quant, placement, run, est, log)
+    ld = replace(ld, warnings=ld.warnings + est.warnings)
+    return _finish(options, ld, traced, graph, calib, quantized, quant, placement, result, est, log)
 
 
 def _finish(
@@ -300,18 +283,15 @@ def _finish(
     traced: Graph,
     graph: Graph,
     calib: Calibration,
-    quantized: Any | None,
+    quantized: QuantizedGraph,
     quant: QuantizationSection,
     placement: Placement,
-    run: Any | None,
+    result: RunResult,
     est: Estimates,
     log: StageLog,
 ) -> CompileResult:
-    counts = None if run is None else run.counts
-    outputs = calib.outputs if run is None else run.outputs
-    produced_by = (
-        "reference interpreter (float)" if run is None else f"executor ({options.backend})"
-    )
+    counts, outputs = result.counts, result.outputs
+    produced_by = f"executor ({options.backend})"
     warnings = list(ld.warnings)
     warnings += [f"{s.name}: {s.detail}" for s in log.stages if s.status != "ok"]
     report = CompileReport(

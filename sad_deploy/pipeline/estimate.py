@@ -5,11 +5,11 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any
 
 from sad_deploy import energy, latency
 from sad_deploy.counts import CountTable
 from sad_deploy.errors import ProfileError
+from sad_deploy.executor import RunResult
 from sad_deploy.hwprofile import HardwareProfile
 from sad_deploy.ir import Graph, NeuronOp, SynapseOp
 from sad_deploy.partition import Placement
@@ -36,14 +36,22 @@ class Estimates:
     latency: LatencySection
     node_energy_mj: Mapping[str, float]
     errors: tuple[str, ...]
+    warnings: tuple[str, ...] = ()
+    """Figures that are lower bounds because profile values are unknown."""
 
 
 def _latency(
-    run: Any, placement: Placement, profile: HardwareProfile
+    run: RunResult, placement: Placement, profile: HardwareProfile, fallback: HardwareProfile | None
 ) -> tuple[LatencySection, float | None, str | None]:
+    """The latency section; events of unknown duration make it a stated lower bound."""
     try:
         rep = latency.estimate_run(
-            run, chip_use(placement, profile), profile, host_flops=run.counts.total.host_flops
+            run,
+            chip_use(placement, profile),
+            profile,
+            host_flops=run.counts.total.host_flops,
+            fallback=fallback,
+            unknown="exclude",
         )
     except ProfileError as err:
         return missing_latency("error", str(err)), None, f"latency: {err}"
@@ -55,24 +63,24 @@ def _node_energy(
 ) -> dict[str, float]:
     out = {}
     for node, c in counts.by_node.items():
-        out[node] = energy.estimate(c, profile, fallback=fallback).total_mj
+        out[node] = energy.estimate(c, profile, fallback=fallback, unknown="exclude").total_mj
     return out
 
 
 def estimate_plan(
     graph: Graph,
     calib: Calibration,
-    run: Any | None,
+    run: RunResult,
     placement: Placement,
     profile: HardwareProfile,
     *,
-    missing_reason: str,
     fallback: HardwareProfile | None = None,
 ) -> Estimates:
-    """All four energy accountings (those without counts only when ``run`` is None) + latency.
+    """All four energy accountings and the latency of one executed plan.
 
     The paper formula and the ANN counterpart need only the graph and the calibration run; the
-    profile and exact 45 nm accountings and the latency need the executor's counts.
+    profile and exact 45 nm accountings and the latency use the executor's counts. Unknown
+    profile values make the profile figures stated lower bounds (`Estimates.warnings`).
     """
     accountings = [
         literature(
@@ -81,19 +89,13 @@ def estimate_plan(
         ),
         literature("ann_counterpart", energy.ann_counterpart(total_flops(graph))),
     ]
-    if run is None:
-        accountings[:0] = [
-            missing_accounting("profile", "not available", missing_reason),
-            missing_accounting("exact_45nm", "not available", missing_reason),
-        ]
-        section = EnergySection(accountings=accountings, values_used=[], excluded=[], mac_site=None)
-        return Estimates(section, missing_latency("not available", missing_reason), {}, ())
     if placement.chips_used > profile.chips:  # the mapping grew a single-chip profile
         profile = profile.scaled_to(
             placement.chips_used, chip_mesh_shape(profile, placement.chips_used)
         )
-    lat, lat_s, lat_err = _latency(run, placement, profile)
+    lat, lat_s, lat_err = _latency(run, placement, profile, fallback)
     errors = [lat_err] if lat_err else []
+    warnings = [f"latency is a lower bound: {'; '.join(lat.excluded)}"] if lat.excluded else []
     exact = literature("exact_45nm", energy.exact_45nm(run.counts.total))
     try:
         est = energy.estimate(
@@ -103,10 +105,13 @@ def estimate_plan(
             chips_used=placement.chips_used,
             cores_used=placement.cores_used,
             fallback=fallback,
+            unknown="exclude",
         )
         prof = profile_accounting(est)
         node_mj = _node_energy(run.counts, profile, fallback)
         used, excluded, site = values_used(est.fields_used), list(est.excluded), est.mac_site
+        if est.unknown:
+            warnings.append(f"profile energy is a lower bound: {'; '.join(est.unknown)}")
     except ProfileError as err:
         prof, node_mj, used, excluded, site = (
             missing_accounting("profile", "error", str(err)),
@@ -119,7 +124,7 @@ def estimate_plan(
     section = EnergySection(
         accountings=[prof, exact, *accountings], values_used=used, excluded=excluded, mac_site=site
     )
-    return Estimates(section, lat, node_mj, tuple(errors))
+    return Estimates(section, lat, node_mj, tuple(errors), tuple(warnings))
 
 
 def layer_rows(

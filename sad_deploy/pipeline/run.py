@@ -53,26 +53,26 @@ def run_artifact(
     a = open_artifact(path)
     report = a.report
     cfg = SADConfig.load(a.path / CONFIG)
-    graph, placement = a.graph(), a.placement()
+    graph, placement, quantized = a.graph(), a.placement(), a.quantized()
     profile = load_profile(str(a.manifest.get("profile") or report.profile.name))
     sample, where = _scene(report, cfg, scene, seed)
     inputs = graph_inputs(graph, sample, cfg)
     calib = calibrate(graph, inputs)
     chosen = backend or str(a.manifest.get("backend") or "dense")
     log = StageLog(observer=Silent())
-    run = execute_stage(graph, inputs, placement, profile, chosen, log)
+    run = execute_stage(quantized, inputs, placement, profile, chosen, log)
+    fallback = a.manifest.get("fallback_profile")
     est = estimate_plan(
         graph,
         calib,
         run,
         placement,
         profile,
-        missing_reason="; ".join(s.detail for s in log.stages),
+        fallback=None if fallback is None else load_profile(str(fallback)),
     )
-    outputs = calib.outputs if run is None else run.outputs
-    by = "reference interpreter (float)" if run is None else f"executor ({chosen})"
-    plan = plan_section(outputs, sample, by, report.plan.bev_bounds)
-    notes = tuple(f"{s.name}: {s.status}: {s.detail}" for s in log.stages) + est.errors
+    plan = plan_section(run.outputs, sample, f"executor ({chosen})", report.plan.bev_bounds)
+    notes = tuple(f"{s.name}: {s.status}: {s.detail}" for s in log.stages)
+    notes += est.errors + est.warnings
     return RunSummary(where, plan, est.energy, est.latency, notes)
 
 

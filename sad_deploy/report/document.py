@@ -86,7 +86,7 @@ def _energy(r: CompileReport) -> list[Block]:
     rows = tuple(
         (
             a.title,
-            num(a.total_mj),
+            (">= " if a.lower_bound else "") + num(a.total_mj),
             ", ".join(f"{k} {num(v)}" for k, v in a.terms_mj.items()) or (a.reason or ""),
         )
         for a in r.energy.accountings
@@ -121,9 +121,12 @@ def _latency(r: CompileReport) -> list[Block]:
         return [Heading(2, "Latency per plan"), Para(f"Latency: {lat.status}: {lat.reason}")]
     parts = ", ".join(f"{k} {num(v)} s" for k, v in lat.breakdown_s.items())
     where = f"chip {lat.critical_core_chip}, mesh {lat.critical_core_xyz}"
+    bound = ">= " if lat.excluded else ""
+    steps = f"({lat.mode}; {len(lat.per_step_s)} steps)"
     return [
         Heading(2, "Latency per plan"),
-        Para(f"{num(lat.total_s)} s per plan ({lat.mode}; {len(lat.per_step_s)} steps): {parts}."),
+        Para(f"{bound}{num(lat.total_s)} s per plan {steps}: {parts}."),
+        *[Para(f"Not timed (unknown in the profile): {e}") for e in lat.excluded],
         Para(f"Critical core: {lat.critical_core} ({where})."),
         *[Para(f"Note: {n}") for n in lat.notes],
         Figure("latency", "Length of each global time step"),

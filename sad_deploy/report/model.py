@@ -77,6 +77,11 @@ class Accounting(_Model):
     status: Status
     reason: str | None = Field(description="Why the total is missing, when it is.")
     total_mj: float | None = Field(description="Energy per plan [mJ].")
+    lower_bound: bool = Field(
+        default=False,
+        description="True when terms are left out of the total (listed in the section's "
+        "`excluded`, for example charges whose profile value is null).",
+    )
     terms_mj: dict[str, float] = Field(description="Breakdown by term [mJ].")
     ops: dict[str, float] = Field(description="Operation counts behind the terms.")
     source: str = Field(description="Where the per-operation costs come from.")
@@ -109,6 +114,11 @@ class LatencySection(_Model):
     status: Status
     reason: str | None
     total_s: float | None = Field(description="Latency per plan [s].")
+    excluded: list[str] = Field(
+        default_factory=list,
+        description="Events whose time is unknown (null in the profile) and left out; when "
+        "present, `total_s` is a lower bound.",
+    )
     mode: str | None = Field(description="Time-step mode of the profile.")
     breakdown_s: dict[str, float | None] = Field(description="compute/network/barrier/host [s].")
     per_step_s: list[float] = Field(description="Length of each global time step [s].")
