@@ -6,7 +6,7 @@ It runs the three-stage schedule (``DEFAULT_STAGES`` and the recipe below), then
 weights on a held-out synthetic set (another seed, default scene density) and prints the metrics
 as JSON. ``--resume`` continues from the last epoch checkpoint in ``--out``. ``--official`` drops
 the recipe's deviations (margin weight 0.5, no imitation warm-up, one lr, clip everything,
-default vehicle density).
+default vehicle density, vehicle class weight 2, no cost-volume target, no oracle refinement).
 """
 
 from __future__ import annotations
@@ -24,7 +24,7 @@ from sad_deploy.train.schedule import StageConfig, TrainConfig
 from sad_deploy.train.trainer import train
 
 DEFAULT_STAGES = (
-    StageConfig(name="perception", epochs=1, lr=1e-3),
+    StageConfig(name="perception", epochs=2, lr=1e-3),
     StageConfig(name="prediction", epochs=1, lr=1e-3),
     StageConfig(name="planning", epochs=1, lr=5e-4),
 )
@@ -36,6 +36,9 @@ RECIPE = {
     "planning_lr_scale": 20.0,  # its decoder must output positions of up to ~40 m
     "clip_uncertainty": False,  # d/dw of a ~500 loss would take the whole clip budget
     "vehicle_density": 5.0,  # 2.5x the default: ~2 % vehicle cells instead of ~0.8 %
+    "vehicle_weight": 10.0,  # official 2: vehicles stayed below p = 0.5 everywhere
+    "costvolume_weight": 1.0,  # dense target for the cost volume (the margin never reaches it)
+    "oracle_refine": True,  # the SGRU learns to refine the candidate nearest the gt
 }
 
 
@@ -53,7 +56,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, default=Path("runs/tiny"))
     parser.add_argument("--cache-dir", type=str, default=None)
-    parser.add_argument("--n-train", type=int, default=300)
+    parser.add_argument("--n-train", type=int, default=250)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--n-val", type=int, default=60)
     parser.add_argument("--val-seed", type=int, default=1)

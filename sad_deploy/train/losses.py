@@ -266,3 +266,46 @@ class UncertaintyWeighting(nn.Module):
         if not losses:
             raise DataError("uncertainty weighting got no task losses to combine")
         return torch.stack(list(self.terms(losses).values())).sum()
+
+
+def cost_volume_target(
+    cells: torch.Tensor, shape: tuple[int, int], cell_size: torch.Tensor, radius: float
+) -> torch.Tensor:
+    """(B, T, H, W) target cost: ``min(1, d / radius)`` for the distance d (m) to each gt cell.
+
+    ``cells`` (B, T, 2) are the (row, col) cells of the gt points, as the cost function looks
+    them up; ``cell_size`` (2,) the metres per row and per column. The cost function reads the
+    volume clamped to [0, 1] (x 100), so 0 on the expert's path and 1 far from it spans its range.
+    """
+    if radius <= 0:
+        raise ConfigError(f"cost-volume target radius must be positive, got {radius}")
+    h, w = shape
+    rows = torch.arange(h, device=cells.device, dtype=torch.float32).view(1, 1, h, 1)
+    cols = torch.arange(w, device=cells.device, dtype=torch.float32).view(1, 1, 1, w)
+    dr = (rows - cells[..., 0, None, None].float()) * float(cell_size[0])
+    dc = (cols - cells[..., 1, None, None].float()) * float(cell_size[1])
+    return torch.clamp(torch.sqrt(dr**2 + dc**2) / radius, max=1.0)
+
+
+def cost_volume_loss(
+    cost_volume: torch.Tensor, cells: torch.Tensor, cell_size: torch.Tensor, radius: float
+) -> torch.Tensor:
+    """Dense smooth-L1 of the raw cost volume (B, T, H, W) against ``cost_volume_target``.
+
+    A deviation from the official recipe (off by default): the max-margin term reaches the
+    volume only through its [0, 1] clamp and only at the most violating candidate, so a volume
+    that starts negative never learns where the expert drives. This term gives every cell a
+    gradient towards "cheap on the expert's path at t, expensive elsewhere". Cells near the
+    path (a few % of the map) are weighted up to 10x, or a flat 1 everywhere would be a cheap
+    minimum.
+    """
+    if cost_volume.dim() != 4 or tuple(cells.shape) != (*cost_volume.shape[:2], 2):
+        raise DataError(
+            f"cost volume {tuple(cost_volume.shape)} needs gt cells (B, T, 2), got "
+            f"{tuple(cells.shape)}; pass the future frames of the volume and the gt trajectory"
+        )
+    shape = (int(cost_volume.shape[2]), int(cost_volume.shape[3]))
+    target = cost_volume_target(cells, shape, cell_size, radius)
+    target = target.to(cost_volume.dtype)
+    weight = 1.0 + 9.0 * (1.0 - target)
+    return (F.smooth_l1_loss(cost_volume, target, beta=0.1, reduction="none") * weight).mean()

@@ -21,7 +21,12 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from sad_deploy.errors import ConfigError
 from sad_deploy.sad.model import SAD
-from sad_deploy.train.losses import hdmap_loss, segmentation_loss, trajectory_l1_loss
+from sad_deploy.train.losses import (
+    cost_volume_loss,
+    hdmap_loss,
+    segmentation_loss,
+    trajectory_l1_loss,
+)
 
 Batch = Mapping[str, torch.Tensor | list[str]]
 
@@ -46,6 +51,18 @@ STAGE_LOSSES: dict[str, StageLosses] = {
     "prediction": StageLosses(future=True, planning=False),
     "planning": StageLosses(future=True, planning=True),
 }
+
+
+@dataclass(frozen=True, slots=True)
+class LossRecipe:
+    """The loss-recipe fields of a TrainConfig; the defaults are the official losses."""
+
+    margin_weight: float = 0.5
+    imitation_warmup: bool = False
+    costvolume_weight: float = 0.0
+    costvolume_radius: float = 4.0
+    oracle_refine: bool = False
+    vehicle_weight: float | None = None  # class-1 CE weight of vehicles (official 2.0)
 
 
 class StageConfig(BaseModel):
@@ -89,11 +106,27 @@ class TrainConfig(BaseModel):
     clip_uncertainty: bool = True  # clip the uncertainty scalars' gradients with the network's
     vehicle_density: float | None = Field(None, ge=0)  # training scenes only; None: scene default
     init_from: str | None = None  # start from these weights instead of init_weights
+    costvolume_weight: float = Field(0.0, ge=0)  # dense cost-volume target term (official: none)
+    costvolume_radius: float = Field(4.0, gt=0)  # metres from the gt point where the target is 1
+    oracle_refine: bool = False  # SGRU imitation refines the candidate nearest the gt
+    vehicle_weight: float | None = Field(None, gt=0)  # vehicle class weight; None: official 2
+
     stages: tuple[StageConfig, ...] = (
         StageConfig(name="perception", epochs=2, lr=1e-3),
         StageConfig(name="prediction", epochs=1, lr=5e-4),
         StageConfig(name="planning", epochs=1, lr=2e-4),
     )
+
+    def loss_recipe(self) -> LossRecipe:
+        """The loss-recipe part of the config."""
+        return LossRecipe(
+            self.margin_weight,
+            self.imitation_warmup,
+            self.costvolume_weight,
+            self.costvolume_radius,
+            self.oracle_refine,
+            self.vehicle_weight,
+        )
 
     def check(self) -> TrainConfig:
         """Validate the stage names; returns self."""
@@ -145,22 +178,39 @@ def _seg_pair(
 OFFICIAL_MARGIN_WEIGHT = 0.5
 
 
-def planning_task_loss(
-    model: SAD,
-    output: Mapping[str, torch.Tensor | None],
-    batch: Batch,
-    margin_weight: float = OFFICIAL_MARGIN_WEIGHT,
-) -> torch.Tensor:
-    """Planning loss with gt occupancy and gt map in the cost, cam_front detached (official).
+def oracle_candidates(model: SAD, batch: Batch) -> torch.Tensor:
+    """(B, T, 3): per sample, the commanded candidate with the least mean L2 to the gt."""
+    trajs = _tensor(batch, "sample_trajectory")[:, :, 1:]
+    gt = _tensor(batch, "gt_trajectory")[:, 1:]
+    head = model.planning
+    rows = []
+    for b, command in enumerate(batch["command"]):
+        start, count = 0, trajs.shape[1]
+        if command in head.commands:  # the block the planner would score (its official fallback)
+            start, count = head.commands.index(command) * head.num, head.num
+        block = trajs[b, start : start + count]
+        error = (block[..., :2] - gt[b, None, :, :2]).norm(dim=-1).mean(dim=-1)
+        rows.append(block[int(error.argmin())])
+    return torch.stack(rows)
 
-    The head returns ``L = 0.5 * M + I`` (M max-margin, I SGRU imitation); another margin
-    weight w gives ``I + w * M = I + 2 w (L - I)``, with I recomputed from the refined trajectory.
-    """
+
+def gt_cost_cells(model: SAD, batch: Batch) -> tuple[torch.Tensor, torch.Tensor]:
+    """(B, T, 2) (row, col) cells where the cost function reads the gt points, and cell sizes."""
+    term = model.planning.cost_function.costvolume
+    gt = _tensor(batch, "gt_trajectory")[:, 1:, :2]
+    mirrored = gt * torch.tensor([-1.0, 1.0], device=gt.device)  # as CostFunction does
+    rows, cols = term.discretize(mirrored[:, None])
+    return torch.stack([rows[:, 0], cols[:, 0]], dim=-1), term.dx
+
+
+def _head_plan(
+    model: SAD, output: Mapping[str, torch.Tensor | None], batch: Batch
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The head's own training call (gt occupancy and map, cam_front detached): (L, final)."""
     n_present = model.receptive_field
     cam_front, cost_volume = output["cam_front"], output["costvolume"]
     if cam_front is None or cost_volume is None:
         raise ConfigError("planning needs the cam_front and costvolume outputs of the model")
-    commands = batch["command"]
     loss, final_traj = model.planning(
         cam_front.detach(),
         _tensor(batch, "sample_trajectory")[:, :, 1:],
@@ -168,17 +218,64 @@ def planning_task_loss(
         cost_volume[:, n_present:],
         gt_occupancy(batch, n_present),
         _tensor(batch, "hdmap").float(),
-        list(commands),
+        list(batch["command"]),
         _tensor(batch, "target_point"),
     )
     if not isinstance(loss, torch.Tensor):
         raise ConfigError("planning returned no loss; call it with the model in train mode")
-    if margin_weight == OFFICIAL_MARGIN_WEIGHT:
-        return loss
-    imitation = trajectory_l1_loss(final_traj, _tensor(batch, "gt_trajectory")[:, 1:])
-    if margin_weight == 0.0:  # no margin graph: its backward would only add zero gradients
-        return imitation
-    return imitation + (margin_weight / OFFICIAL_MARGIN_WEIGHT) * (loss - imitation)
+    return loss, final_traj
+
+
+def _oracle_imitation(
+    model: SAD, output: Mapping[str, torch.Tensor | None], batch: Batch
+) -> torch.Tensor:
+    cam_front = output["cam_front"]
+    if cam_front is None:
+        raise ConfigError("planning needs the cam_front output of the model")
+    head = model.planning
+    h0 = head.initial_state(cam_front.detach())
+    refined = head.refine(oracle_candidates(model, batch), h0, _tensor(batch, "target_point"))
+    return trajectory_l1_loss(refined, _tensor(batch, "gt_trajectory")[:, 1:])
+
+
+def planning_task_loss(
+    model: SAD,
+    output: Mapping[str, torch.Tensor | None],
+    batch: Batch,
+    margin_weight: float = OFFICIAL_MARGIN_WEIGHT,
+    recipe: LossRecipe | None = None,
+) -> torch.Tensor:
+    """Planning loss with gt occupancy and gt map in the cost, cam_front detached (official).
+
+    The head returns ``L = 0.5 * M + I`` (M max-margin, I SGRU imitation); another margin
+    weight w gives ``I + w * M = I + 2 w (L - I)``, with I recomputed from the refined trajectory.
+    ``recipe`` may swap I for the imitation of the refined oracle candidate (``oracle_refine``)
+    and add ``costvolume_weight * cost_volume_loss`` (deviations; see ``TrainConfig``).
+    """
+    recipe = recipe if recipe is not None else LossRecipe(margin_weight)
+    gt = _tensor(batch, "gt_trajectory")[:, 1:]
+    if recipe.oracle_refine:
+        loss = _oracle_imitation(model, output, batch)
+        if margin_weight > 0.0:
+            head_loss, final_traj = _head_plan(model, output, batch)
+            own = trajectory_l1_loss(final_traj, gt)
+            loss = loss + (margin_weight / OFFICIAL_MARGIN_WEIGHT) * (head_loss - own)
+    else:
+        head_loss, final_traj = _head_plan(model, output, batch)
+        loss = head_loss
+        if margin_weight != OFFICIAL_MARGIN_WEIGHT:
+            loss = trajectory_l1_loss(final_traj, gt)
+            if margin_weight > 0.0:  # at 0 no margin graph: it would only add zero gradients
+                loss = loss + (margin_weight / OFFICIAL_MARGIN_WEIGHT) * (head_loss - loss)
+    if recipe.costvolume_weight > 0.0:
+        cost_volume = output["costvolume"]
+        if cost_volume is None:
+            raise ConfigError("the cost-volume target needs the model's costvolume output")
+        cells, cell_size = gt_cost_cells(model, batch)
+        future = cost_volume[:, model.receptive_field :]
+        term = cost_volume_loss(future, cells, cell_size, recipe.costvolume_radius)
+        loss = loss + recipe.costvolume_weight * term
+    return loss
 
 
 def task_losses(
@@ -187,13 +284,21 @@ def task_losses(
     stage: StageLosses,
     margin_weight: float = OFFICIAL_MARGIN_WEIGHT,
     imitation_warmup: bool = False,
+    recipe: LossRecipe | None = None,
 ) -> tuple[dict[str, torch.Tensor], dict[str, torch.Tensor | None]]:
     """Unweighted task losses of one batch for ``stage``, and the model outputs.
 
     ``imitation_warmup`` adds the planning task with margin weight 0 (SGRU imitation only) to
-    stages without planning; it trains only the planning head, as cam_front is detached.
+    stages without planning; it trains only the planning head, as cam_front is detached (and,
+    with a cost-volume term in ``recipe``, the network below the cost volume). ``recipe``, when
+    given, overrides ``margin_weight`` and ``imitation_warmup``.
     """
+    if recipe is not None:
+        margin_weight, imitation_warmup = recipe.margin_weight, recipe.imitation_warmup
+    else:
+        recipe = LossRecipe(margin_weight, imitation_warmup)
     n_present = model.receptive_field
+    vehicle = VEHICLE_WEIGHTS if recipe.vehicle_weight is None else (1.0, recipe.vehicle_weight)
     output = forward_batch(model, batch)
     frames = n_present + model.n_future if stage.future else n_present
     losses = {
@@ -204,14 +309,14 @@ def task_losses(
             future_discount=FUTURE_DISCOUNT,
             top_k_ratio=TOP_K,
         )
-        for key, weights in (("segmentation", VEHICLE_WEIGHTS), ("pedestrian", PEDESTRIAN_WEIGHTS))
+        for key, weights in (("segmentation", vehicle), ("pedestrian", PEDESTRIAN_WEIGHTS))
     }
     hd_logits = output["hdmap"]
     if hd_logits is None:
         raise ConfigError("the model gave no 'hdmap' output; enable the HD-map head")
     losses["hdmap"] = hdmap_loss(hd_logits, _tensor(batch, "hdmap"))
     if stage.planning:
-        losses["planning"] = planning_task_loss(model, output, batch, margin_weight)
+        losses["planning"] = planning_task_loss(model, output, batch, margin_weight, recipe)
     elif imitation_warmup:
-        losses["planning"] = planning_task_loss(model, output, batch, 0.0)
+        losses["planning"] = planning_task_loss(model, output, batch, 0.0, recipe)
     return losses, output

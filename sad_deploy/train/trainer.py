@@ -191,9 +191,7 @@ def _train_step(run: Run, batch: Batch, stage: StageConfig, lr: float) -> dict[s
     for group in optimizer.param_groups:
         group["lr"] = lr * group.get("lr_scale", 1.0)
     cfg = run.config
-    losses, _ = task_losses(
-        run.model, batch, stage.losses(), cfg.margin_weight, cfg.imitation_warmup
-    )
+    losses, _ = task_losses(run.model, batch, stage.losses(), recipe=cfg.loss_recipe())
     total = run.weighting(losses)
     optimizer.zero_grad(set_to_none=True)
     total.backward()
