@@ -13,7 +13,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from sad_deploy.sad.config import EncoderConfig
-from sad_deploy.sad.layers import SeqToANN
+from sad_deploy.sad.layers import SeqToANN, batch_norm_fresh
 from sad_deploy.sad.neurons import MultiStepLIF, reset_neurons
 
 
@@ -59,12 +59,12 @@ class MSDownSampling(nn.Module):
         t, b = x.shape[:2]
         if hasattr(self, "encode_lif"):
             x = self.encode_lif(x)
-        y = self.encode_bn(self.encode_conv(x.flatten(0, 1)))
+        y = batch_norm_fresh(self.encode_bn, self.encode_conv(x.flatten(0, 1)))
         return y.reshape(t, b, *y.shape[1:]).contiguous()
 
     def forward_once(self, x: torch.Tensor, repeat: int) -> torch.Tensor:
         """First stage on one copy of the image, repeated over T afterwards (same values)."""
-        y = self.encode_bn(self.encode_conv(x))
+        y = batch_norm_fresh(self.encode_bn, self.encode_conv(x))
         return y.unsqueeze(0).expand(repeat, *y.shape).contiguous()
 
 
