@@ -5,6 +5,7 @@ Every helper returns a new ``Graph``; none mutates its argument.
 
 from __future__ import annotations
 
+import dataclasses
 import heapq
 from collections.abc import Mapping, Sequence
 
@@ -158,9 +159,7 @@ def rewrite(
     for node in graph.nodes:
         for new in replace.get(node.name, (node,)):
             ins = tuple(_resolve(redirect, name) for name in new.inputs)
-            nodes.append(
-                new if ins == new.inputs else Node(new.name, new.op, ins, new.meta, new.source)
-            )
+            nodes.append(new if ins == new.inputs else dataclasses.replace(new, inputs=ins))
     new_params = dict(graph.params)
     for name, value in (params or {}).items():
         if value is None:
@@ -219,9 +218,7 @@ def reinfer(graph: Graph) -> Graph:
             raise GraphError(f"{node.where()}: inputs {node.inputs} are not all defined before it")
         meta = infer_meta(node.op, [metas[i] for i in node.inputs], graph.params, node.where())
         metas[node.name] = meta
-        nodes.append(
-            node if meta == node.meta else Node(node.name, node.op, node.inputs, meta, node.source)
-        )
+        nodes.append(node if meta == node.meta else dataclasses.replace(node, meta=meta))
     return graph.evolve(nodes=tuple(nodes))
 
 

@@ -12,6 +12,7 @@ Op fields are written generically: parameter fields first as ``field=param.name`
 out), then every other field whose value differs from its default; equal pairs of spatial
 fields collapse to one number (stride=2).
 Metas read ``kind [shape]``, then ``xT`` when steps > 1 and the dtype when it is not float32.
+A node in a neuron group (``group_neurons``) ends with `` @%<neuron node>``.
 Params are listed sorted by name.
 """
 
@@ -63,11 +64,13 @@ def format_meta(meta: TensorMeta) -> str:
 
 
 def format_node(graph: Graph, node: Node, *, sources: bool = False) -> str:
-    """One node line: ``%name = Op(...) (%in, ...) : in kinds -> out meta``."""
+    """One node line: ``%name = Op(...) (%in, ...) : in kinds -> out meta [@%group]``."""
     ins = ", ".join(f"%{v}" for v in node.inputs)
     kinds = ",".join(graph.meta(v).kind if v in graph else "?" for v in node.inputs)
     arrow = f"{kinds} -> " if kinds else "-> "
     line = f"%{node.name} = {format_op(node.op)} ({ins}) : {arrow}{format_meta(node.meta)}"
+    if node.group:
+        line += f" @%{node.group}"
     if sources and node.source:
         line += f"  # {node.source}"
     return line

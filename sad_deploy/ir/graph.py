@@ -23,6 +23,8 @@ class Node:
     """One op application: ``name = op(*inputs)`` with output ``meta``.
 
     ``source`` is where the tracer found it, "module.path (file.py:123)"; errors quote it.
+    ``group`` names the neuron node (LIF/Heaviside) whose neuron group the node belongs to,
+    as annotated by the ``group_neurons`` pass; "" when the node is in no group.
     """
 
     name: str
@@ -30,6 +32,7 @@ class Node:
     inputs: tuple[str, ...]
     meta: TensorMeta
     source: str = ""
+    group: str = ""
 
     def where(self) -> str:
         """'node %name (source)', the location used in error messages."""

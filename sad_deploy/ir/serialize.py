@@ -75,21 +75,25 @@ def _meta_from_dict(data: dict[str, Any]) -> TensorMeta:
     return TensorMeta(tuple(data["shape"]), data["dtype"], data["kind"], int(data["steps"]))
 
 
+def _node_to_dict(node: Node) -> dict[str, Any]:
+    out = {
+        "name": node.name,
+        "op": op_to_dict(node.op),
+        "inputs": list(node.inputs),
+        "meta": _meta_to_dict(node.meta),
+        "source": node.source,
+    }
+    if node.group:  # only grouped graphs carry the key, so older files read unchanged
+        out["group"] = node.group
+    return out
+
+
 def graph_to_dict(graph: Graph) -> dict[str, Any]:
     """The ``graph.json`` document (parameter values excluded)."""
     return {
         "schema": SCHEMA,
         "inputs": [{"name": i.name, "meta": _meta_to_dict(i.meta)} for i in graph.inputs],
-        "nodes": [
-            {
-                "name": n.name,
-                "op": op_to_dict(n.op),
-                "inputs": list(n.inputs),
-                "meta": _meta_to_dict(n.meta),
-                "source": n.source,
-            }
-            for n in graph.nodes
-        ],
+        "nodes": [_node_to_dict(n) for n in graph.nodes],
         "outputs": dict(graph.outputs),
         "params": {
             name: {
@@ -142,6 +146,7 @@ def _graph_from_dict(doc: dict[str, Any], path: Path) -> Graph:
             tuple(n["inputs"]),
             _meta_from_dict(n["meta"]),
             n["source"],
+            n.get("group", ""),
         )
         for n in doc["nodes"]
     )

@@ -2,8 +2,8 @@
 
 Checked: value names (valid, unique across inputs and nodes), topological order, every input
 defined, op types known, referenced parameters present with an allowed dtype, parameter shapes
-and output metas re-inferred and equal to the stored ones (shape, dtype, kind, steps), and
-outputs bound to defined values.
+and output metas re-inferred and equal to the stored ones (shape, dtype, kind, steps),
+outputs bound to defined values, and neuron-group annotations (``Node.group``) consistent.
 """
 
 from __future__ import annotations
@@ -14,7 +14,8 @@ from sad_deploy.errors import GraphError, UnsupportedOpError
 from sad_deploy.ir.graph import Graph, Node
 from sad_deploy.ir.infer import infer_meta
 from sad_deploy.ir.ops import OP_TYPES
-from sad_deploy.ir.ops_base import Op
+from sad_deploy.ir.ops_base import NeuronOp, Op
+from sad_deploy.ir.ops_neuron import LIF, Heaviside
 from sad_deploy.ir.tensor import DTYPES, TensorMeta, array_dtype
 
 #: Allowed value and parameter names: no spaces or characters the text dump uses as syntax.
@@ -37,6 +38,7 @@ def verify(graph: Graph) -> None:
         _check_node(graph, node, metas, later)
         metas[node.name] = node.meta
     _check_outputs(graph, metas)
+    _check_groups(graph)
 
 
 def _check_name(name: object, where: str) -> None:
@@ -107,6 +109,31 @@ def _check_outputs(graph: Graph, metas: dict[str, TensorMeta]) -> None:
             raise GraphError(
                 f"graph output {key!r} refers to %{value}, which is not defined; "
                 "bind it to an input or node name"
+            )
+
+
+def _check_groups(graph: Graph) -> None:
+    """Each group is headed by a LIF/Heaviside node of its name; members feed it alone."""
+    # A member's value is folded into the group's dendrites, so no one else may read it.
+    for node in graph.nodes:
+        if not node.group:
+            continue
+        where = f"{node.where()}: group %{node.group}"
+        head = graph.get(node.group)
+        if head is None or not isinstance(head.op, LIF | Heaviside) or head.group != head.name:
+            raise GraphError(
+                f"{where} is not a LIF/Heaviside node annotated as its own group; "
+                "re-run the group_neurons pass after editing the graph"
+            )
+        if isinstance(node.op, LIF | Heaviside) and node.group != node.name:
+            raise GraphError(f"{where}: a LIF/Heaviside node heads its own group, no other")
+        if isinstance(node.op, NeuronOp):
+            continue
+        others = [c.name for c in graph.consumers(node.name) if c.group != node.group]
+        if others or graph.output_keys(node.name):
+            raise GraphError(
+                f"{where}: the node is also read by {others or 'a graph output'}, outside its "
+                "group; re-run the group_neurons pass after editing the graph"
             )
 
 

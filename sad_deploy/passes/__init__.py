@@ -7,7 +7,9 @@ its result; an error names the pass. ``DEFAULT_PIPELINE`` order, and why:
 2. ``fold_constants``: constant-only subgraphs become parameters before pattern passes look;
 3. ``fold_batchnorm``: conv -> BN becomes one conv (chips have no BN unit);
 4. ``dedupe_repeat``: the (now folded) first convs on the repeated image run once;
-5. ``eliminate_dead_code``: drop the Constants, RepeatTs and parameters the others orphaned.
+5. ``eliminate_dead_code``: drop the Constants, RepeatTs and parameters the others orphaned;
+6. ``group_neurons``: annotate the neuron groups the partitioner maps onto cores (last: group
+   membership follows each value's readers, which the passes above change).
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ from sad_deploy.passes.dedupe_repeat import PER_STEP_STATELESS, dedupe_repeat
 from sad_deploy.passes.eliminate_dead_code import eliminate_dead_code
 from sad_deploy.passes.fold_batchnorm import FOLDABLE, fold_batchnorm
 from sad_deploy.passes.fold_constants import fold_constants
+from sad_deploy.passes.group_neurons import group_neurons
 
 Pass: TypeAlias = Callable[[Graph], Graph]
 
@@ -32,6 +35,7 @@ DEFAULT_PIPELINE: tuple[Pass, ...] = (
     fold_batchnorm,
     dedupe_repeat,
     eliminate_dead_code,
+    group_neurons,
 )
 
 
@@ -81,6 +85,7 @@ __all__ = [
     "eliminate_dead_code",
     "fold_batchnorm",
     "fold_constants",
+    "group_neurons",
     "pass_name",
     "run_passes",
 ]

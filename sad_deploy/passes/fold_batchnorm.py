@@ -113,9 +113,7 @@ def _fold_once(graph: Graph, strict: bool) -> Graph:
         reference = graph.param(op.weight)
         new_params[w_name], new_params[b_name] = like(reference, weight), like(reference, bias)
         new_op = dataclasses.replace(op, weight=w_name, bias=b_name)
-        replace[producer.name] = [
-            Node(producer.name, new_op, producer.inputs, producer.meta, producer.source)
-        ]
+        replace[producer.name] = [dataclasses.replace(producer, op=new_op)]  # keeps its group
         replace[bn.name] = []
         redirect[bn.name] = producer.name
         stale += [*op.param_names(), *bn.op.param_names()]
