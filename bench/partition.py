@@ -4,9 +4,13 @@ For each (graph, profile): cores and chips against the core lower bound, inter-c
 and spike x hops of the optimized mapping against sequential fill, and mapping time. Goals:
 <= 1.1x the core lower bound, >= 50 % fewer packets, >= 60 % fewer spike x hops, < 60 s.
 Where a mapping cannot exist, the PartitionError is printed (it names layer, resource, need
-and capacity). Rates: 0.1 spikes/neuron/step everywhere (no calibration run here).
+and capacity). Rates: 0.1 spikes/neuron/step everywhere (no calibration run here). Groups
+whose fan-in exceeds a core's are split by input channels on chips with graded spikes; their
+partial sums (one graded packet per neuron, part and step) are part of the packets and
+spike x hops of both strategies.
 
 Usage: .venv/bin/python bench/partition.py [--skip-official] [--skip-synthetic]
+       [--profiles loihi2,loihi1]
 """
 
 from __future__ import annotations
@@ -38,6 +42,19 @@ def _run(graph: Graph, profile: str, strategy: str, mux: bool) -> Run:
         return Run(None, time.perf_counter() - t0, str(err))
 
 
+def _pair(graph: Graph, profile: str, mux: bool) -> tuple[Run, Run]:
+    """Optimized and sequential runs; a baseline that outgrows the system (while the
+    optimized mapping fits) is mapped on as many chips as it needs, and says so."""
+    opt, seq = _run(graph, profile, "optimized", mux), _run(graph, profile, "sequential", mux)
+    if opt.placement is not None and seq.placement is None and "chips" in seq.error:
+        t0 = time.perf_counter()
+        pl = partition(
+            graph, load_profile(profile), strategy="sequential", multiplex_batch=mux, chips=10**9
+        )
+        seq = Run(pl, time.perf_counter() - t0, "over the system's chips: " + seq.error)
+    return opt, seq
+
+
 def _official() -> Graph:
     from sad_deploy.sad import build_model
     from sad_deploy.trace import example_inputs, trace
@@ -53,14 +70,20 @@ def _describe(tag: str, opt: Run, seq: Run, results: dict[str, str]) -> None:
             print(f"  {name:10s} {run.seconds:6.1f} s  PartitionError: {run.error}")
             continue
         p, t = run.placement, run.placement.traffic
+        if run.error:
+            print(f"  {name:10s} (does not fit the system; mapped on more chips) {run.error}")
         print(
             f"  {name:10s} {run.seconds:6.1f} s  cores {p.cores_used:,} (lower bound "
             f"{p.core_lower_bound:,}, x{p.cores_used / max(p.core_lower_bound, 1):.3f})  "
             f"chips {p.chips_used:,}  host groups {len(p.host_groups)}  packets/step "
             f"{t.packets:.4g}  spike*hops/step {t.spike_hops:.4g}  chip crossings/step "
-            f"{t.chip_crossings:.4g}  host->core values/step {t.host_to_core_values:.4g}"
+            f"{t.chip_crossings:.4g}  host->core values/step {t.host_to_core_values:.4g}  "
+            f"partial-sum packets/step {t.partial_sum_packets:.4g}"
             + ("" if t.exact else "  (hops sampled)")
         )
+        for note in p.notes:
+            if "split" in note or "tiled as optimized" in note:
+                print(f"    note: {note}")
     key = tag.split()[0]
     if opt.placement is not None:
         p = opt.placement
@@ -88,20 +111,19 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--skip-official", action="store_true")
     ap.add_argument("--skip-synthetic", action="store_true")
+    ap.add_argument("--profiles", default="loihi2,loihi1", help="comma-separated profiles")
     args = ap.parse_args()
+    profiles = args.profiles.split(",")
     results: dict[str, str] = {}
     if not args.skip_official:
         t0 = time.perf_counter()
         graph = _official()
         print(f"official SAD traced in {time.perf_counter() - t0:.1f} s: {len(graph.nodes)} nodes")
-        for prof in ("loihi2", "loihi1"):
-            opt, seq = _run(graph, prof, "optimized", False), _run(graph, prof, "sequential", False)
+        for prof in profiles:
+            opt, seq = _pair(graph, prof, False)
             _describe(f"official_{prof} (batch of 18 images side by side)", opt, seq, results)
             if opt.placement is None and "chips" in opt.error:
-                opt, seq = (
-                    _run(graph, prof, "optimized", True),
-                    _run(graph, prof, "sequential", True),
-                )
+                opt, seq = _pair(graph, prof, True)
                 _describe(
                     f"official_{prof}_mux (encoder images time-multiplexed)", opt, seq, results
                 )
@@ -109,7 +131,7 @@ def main() -> None:
         graph = sad_shaped_graph(stages=("bev",))
         print("\nSAD-shaped synthetic BEV trunk + decoder (70x200x200, 9 steps; not traced)")
         for prof in ("loihi2", "loihi1"):
-            opt, seq = _run(graph, prof, "optimized", False), _run(graph, prof, "sequential", False)
+            opt, seq = _pair(graph, prof, False)
             _describe(f"bev_{prof} (synthetic)", opt, seq, results)
     print("RESULT " + " ".join(f"{k}={v}" for k, v in results.items()))
 

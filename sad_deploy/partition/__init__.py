@@ -7,7 +7,12 @@
   their dendrites; host-fed groups run on the host when the chip has no graded spikes.
 * Slices (``split``): regular (N, C, H, W) tiles per group, each within every per-core limit
   (neurons, synapse memory with or without conv weight sharing, fan-in axons, fan-out edges,
-  destination cores), screened with separable upper bounds (``resources``).
+  destination cores), screened with separable upper bounds (``resources``). On chips with
+  graded spikes a tile can be split by input channels over several cores whose partial sums
+  go to the soma core (when one neuron's fan-in or synapses exceed a core, or to spare the
+  producers' fan-out); the extra cores and the partial-sum packets are counted.
+* Reads (``reads``): exact per-axis read sets (a dilated kernel reads 9 positions, not its
+  hull), used for fan-out edges and traffic.
 * Cores, chips, mesh (``place``, ``refine``): locality order, packing of small slices,
   a (lambda-1) hypergraph chip partition (Mt-KaHyPar, else METIS), serpentine mesh order and
   swap refinement; traffic (``hypergraph``) uses ``rates`` (spikes per neuron per step of each

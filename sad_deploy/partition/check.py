@@ -9,6 +9,14 @@ without conv weight sharing), fan-in axons (distinct source elements), fan-out e
 (distinct (neuron, destination core) pairs) and destination cores; per group: every neuron
 on exactly one core; host-fed groups off the cores when the chip has no graded spikes.
 
+Input-channel splits (``SliceTable.parts`` > 1): part k of a tile holds, of each synapse op in
+``splits``, only the connections whose input channel offset inside its channel group lies in
+the part's range (ops not in ``splits`` stay whole on part 0, as do direct inputs); it holds
+one accumulator per neuron of the tile and sends each to the soma core (one fan-out edge per
+neuron). The soma core adds one input axon and one synapse per neuron and other part. The
+checker verifies that the ranges tile every op's channels, and that the chip has graded
+spikes to carry the partial sums.
+
 Meant for test-sized graphs (it enumerates every synapse); ``max_slices`` samples.
 """
 
@@ -22,24 +30,15 @@ import numpy as np
 from sad_deploy.hwprofile import HardwareProfile
 from sad_deploy.ir import (
     LIF,
-    Add,
-    Affine,
-    BatchNorm,
-    Cast,
-    Concat,
     Conv2d,
     Graph,
     Heaviside,
     Linear,
-    Node,
-    Pad,
-    Slice,
-    Sub,
-    Upsample,
 )
+from sad_deploy.partition.check_walk import Idx, SliceWalk
 from sad_deploy.partition.placement import Placement, SliceTable
 
-Idx = np.ndarray  # (k, rank) int64 multi-indices
+_SliceWalk = SliceWalk  # the name the executor's routing tests import
 
 
 @dataclass
@@ -62,149 +61,6 @@ class CheckReport:
     def ok(self) -> bool:
         """True when nothing is violated."""
         return not self.violations
-
-
-def _same(node: Node, x: Idx, k: int, graph: Graph) -> Idx:
-    shape = graph.meta(node.inputs[k]).shape
-    out = x.copy()
-    for a, s in enumerate(shape):
-        if s == 1:
-            out[:, a] = 0
-    return out
-
-
-def _pad(node: Node, x: Idx, k: int, graph: Graph) -> Idx:
-    op = node.op
-    assert isinstance(op, Pad)
-    shape = graph.meta(node.inputs[0]).shape
-    out = x - np.array([w[0] for w in op.widths])
-    ok = ((out >= 0) & (out < np.array(shape))).all(axis=1)
-    return out[ok]
-
-
-def _slice(node: Node, x: Idx, k: int, graph: Graph) -> Idx:
-    op = node.op
-    assert isinstance(op, Slice)
-    out = x.copy()
-    out[:, op.axis] = op.start + x[:, op.axis] * op.step
-    return out
-
-
-def _concat(node: Node, x: Idx, k: int, graph: Graph) -> Idx:
-    op = node.op
-    assert isinstance(op, Concat)
-    sizes = [graph.meta(v).shape[op.axis] for v in node.inputs]
-    start = sum(sizes[:k])
-    sel = (x[:, op.axis] >= start) & (x[:, op.axis] < start + sizes[k])
-    out = x[sel].copy()
-    out[:, op.axis] -= start
-    return out
-
-
-def _upsample(node: Node, x: Idx, k: int, graph: Graph) -> Idx:
-    op = node.op
-    assert isinstance(op, Upsample)
-    shape_in = graph.meta(node.inputs[0]).shape
-    parts = [x]
-    for a in (2, 3):
-        size_in, size_out = shape_in[a], node.meta.shape[a]
-        r = 1.0 / op.scale[a - 2] if op.scale is not None else size_in / size_out
-        nxt = []
-        for p in parts:
-            o = p[:, a].astype(np.float64)
-            if op.mode == "nearest":
-                cand = [np.floor(o * r)]
-            else:
-                if op.align_corners:
-                    src = o * ((size_in - 1) / (size_out - 1) if size_out > 1 else 0.0)
-                else:
-                    src = np.maximum((o + 0.5) * r - 0.5, 0.0)
-                cand = [np.floor(src), np.floor(src) + 1]
-            for c in cand:
-                q = p.copy()
-                q[:, a] = np.minimum(c.astype(np.int64), size_in - 1)
-                nxt.append(q)
-        parts = nxt
-    return np.concatenate(parts)
-
-
-ELEMENTWISE = (BatchNorm, Affine, Cast, Add, Sub)
-GLUE_MAPS = {Pad: _pad, Slice: _slice, Concat: _concat, Upsample: _upsample}
-
-
-def _conv_pairs(node: Node, out: Idx, graph: Graph) -> tuple[Idx, int]:
-    """Input elements read by conv outputs ``out`` and the number of connections."""
-    op = node.op
-    assert isinstance(op, Conv2d)
-    _, _, h_in, w_in = graph.meta(node.inputs[0]).shape
-    o_ch, c_g, kh, kw = graph.params[op.weight].shape
-    per_group = o_ch // op.groups
-    grids = np.meshgrid(np.arange(kh), np.arange(kw), np.arange(c_g), indexing="ij")
-    u, v, c = (g.ravel() for g in grids)
-    n = np.repeat(out[:, 0], len(u))
-    ch = (out[:, 1] // per_group)[:, None] * c_g + c[None, :]
-    hh = out[:, 2][:, None] * op.stride[0] - op.padding[0] + u[None, :] * op.dilation[0]
-    ww = out[:, 3][:, None] * op.stride[1] - op.padding[1] + v[None, :] * op.dilation[1]
-    ok = ((hh >= 0) & (hh < h_in) & (ww >= 0) & (ww < w_in)).ravel()
-    idx = np.stack([n, ch.ravel(), hh.ravel(), ww.ravel()], axis=1)[ok]
-    return idx, int(ok.sum())
-
-
-def _linear_pairs(node: Node, out: Idx, graph: Graph) -> tuple[Idx, int]:
-    f_in = graph.meta(node.inputs[0]).shape[-1]
-    rows = np.unique(out[:, :-1], axis=0)
-    rep = np.repeat(rows, f_in, axis=0)
-    cols = np.tile(np.arange(f_in), len(rows))
-    return np.concatenate([rep, cols[:, None]], axis=1), len(out) * f_in
-
-
-class _SliceWalk:
-    """Walks one slice's neurons back through its group's folded nodes."""
-
-    def __init__(self, graph: Graph, placement: Placement, group: str, bits: int, share: bool):
-        self.graph = graph
-        self.group = group
-        self.owned = {n for n, g in placement.node_group.items() if g == group}
-        self.routing = {n for n, g in placement.node_group.items() if g == "<routing>"}
-        self.bits, self.share = bits, share
-        self.syn_bits = 0
-        self.sources: dict[str, list[np.ndarray]] = defaultdict(list)
-
-    def value(self, name: str, idx: Idx, behind_synapse: bool) -> None:
-        """Record or walk through value ``name`` read at multi-indices ``idx``."""
-        pairs_here = len(idx)
-        shape = self.graph.meta(name).shape
-        if len(idx):
-            flat_all = np.unique(np.ravel_multi_index(tuple(idx.T), shape))
-            idx = np.stack(np.unravel_index(flat_all, shape), axis=1)
-        node = self.graph.get(name)
-        inside = (
-            node is not None
-            and node.name != self.group
-            and (node.name in self.owned or (node.name in self.routing))
-        )
-        if not inside or node is None or isinstance(node.op, LIF | Heaviside):
-            flat = np.ravel_multi_index(tuple(idx.T), shape) if len(idx) else np.zeros(0, int)
-            self.sources[name].append(np.asarray(flat, dtype=np.int64))
-            if not behind_synapse:  # a direct connection: one synapse per (neuron, source)
-                self.syn_bits += pairs_here * self.bits
-            return
-        op = node.op
-        if isinstance(op, Conv2d | Linear):
-            pairs = _conv_pairs if isinstance(op, Conv2d) else _linear_pairs
-            read, count = pairs(node, idx, self.graph)
-            if self.share and isinstance(op, Conv2d):
-                w = self.graph.params[op.weight].shape
-                count = len(np.unique(idx[:, 1])) * w[1] * w[2] * w[3]
-            self.syn_bits += count * self.bits
-            self.value(node.inputs[0], read, True)
-            return
-        for k, name_in in enumerate(node.inputs):
-            if isinstance(op, ELEMENTWISE):
-                mapped = _same(node, idx, k, self.graph)
-            else:
-                mapped = GLUE_MAPS[type(op)](node, idx, k, self.graph)
-            self.value(name_in, mapped, behind_synapse)
 
 
 def _tile_elements(table: SliceTable, flat: int, shape: tuple[int, ...]) -> Idx:
@@ -256,11 +112,92 @@ def _neuron_nodes(graph: Graph) -> list[str]:
     return [n.name for n in graph.nodes if isinstance(n.op, LIF | Heaviside)]
 
 
+@dataclass
+class _Tally:
+    """What the checker accumulates over slices."""
+
+    use: dict[int, CoreUse] = field(default_factory=lambda: defaultdict(CoreUse))
+    edges: list[np.ndarray] = field(default_factory=list)  # (src core, src id, element, dst)
+    bad: list[str] = field(default_factory=list)
+    src_id: dict[str, int] = field(default_factory=dict)
+
+    def sid(self, name: str) -> int:
+        """A distinct id per source (neuron groups and partial-sum parts alike)."""
+        return self.src_id.setdefault(name, len(self.src_id))
+
+
+def _split_ranges(graph: Graph, t: SliceTable, bad: list[str]) -> list[dict[str, tuple[int, int]]]:
+    """Per part, op -> channel offsets it holds; violations if the ranges do not tile."""
+    ranges: list[dict[str, tuple[int, int]]] = [{} for _ in range(t.parts)]
+    for op, b in t.splits:
+        node = graph.get(op)
+        if node is None or not isinstance(node.op, Conv2d | Linear):
+            bad.append(f"{t.group}: split op {op} is not a synapse op of the graph")
+            continue
+        chans = int(graph.params[node.op.weight].shape[1])
+        steps = np.diff(np.asarray(b))
+        if len(b) != t.parts + 1 or b[0] != 0 or b[-1] != chans or (steps <= 0).any():
+            bad.append(f"{t.group}: split of {op} {list(b)} does not tile its {chans} channels")
+            continue
+        for k in range(t.parts):
+            ranges[k][op] = (int(b[k]), int(b[k + 1]))
+    if t.parts > 1 and t.part_cores.shape != (len(t.cores), t.parts - 1):
+        bad.append(f"{t.group}: part cores {t.part_cores.shape} for {len(t.cores)} tiles")
+    return ranges
+
+
+def _check_slice(
+    graph: Graph,
+    placement: Placement,
+    t: SliceTable,
+    flat: int,
+    ctx: tuple[int, bool, bool],
+    tables: dict[str, SliceTable],
+    ranges: list[dict[str, tuple[int, int]]],
+    tally: _Tally,
+) -> None:
+    """Walk every part of tile ``flat`` and charge its core."""
+    bits, share, graded = ctx
+    node = graph.node(t.group)
+    idx = _tile_elements(t, flat, node.meta.shape)
+    soma = int(t.cores[flat])
+    elements = np.ravel_multi_index(tuple(idx.T), node.meta.shape) if len(idx) else idx[:, 0]
+    for part in range(t.parts):
+        core = soma if part == 0 else int(t.part_cores[flat, part - 1])
+        walk = SliceWalk(graph, placement, t.group, bits, share, (part, ranges[part]))
+        walk.value(node.inputs[0], idx, False)
+        u = tally.use[core]
+        u.neurons += len(idx)  # the soma's neurons, or one accumulator per neuron
+        u.syn_bits += walk.syn_bits
+        if part > 0:  # partial sums: one graded input axon and synapse per neuron at the soma
+            key = f"{t.group}#part{part}"
+            tally.use[soma].sources[key].append(np.asarray(elements, dtype=np.int64))
+            tally.use[soma].syn_bits += len(idx) * bits
+            if core != soma:
+                n = len(elements)
+                rows = [np.full(n, core), np.full(n, tally.sid(key)), elements, np.full(n, soma)]
+                tally.edges.append(np.stack(rows, axis=1).astype(np.int64))
+        for src, got in walk.sources.items():
+            arr = np.unique(np.concatenate(got))
+            u.sources[src].append(arr)
+            if src in tables:
+                multi = np.stack(np.unravel_index(arr, graph.meta(src).shape), axis=1)
+                cores = _core_of(tables[src], multi)
+                rows = [cores, np.full_like(arr, tally.sid(src)), arr, np.full_like(arr, core)]
+                tally.edges.append(np.stack(rows, axis=1))
+            elif not graded and graph.meta(src).kind != "spike":
+                tally.bad.append(
+                    f"{t.group} tile {flat}: reads real host value {src} on a chip "
+                    "without graded spikes"
+                )
+
+
 def check_placement(
     graph: Graph, placement: Placement, profile: HardwareProfile, max_slices: int | None = None
 ) -> CheckReport:
     """Recompute every core's resources from ``graph`` and list every violated limit."""
-    bad: list[str] = []
+    tally = _Tally()
+    bad = tally.bad
     tables = {t.group: t for t in placement.slices}
     host = set(placement.host_groups)
     for name in _neuron_nodes(graph):
@@ -268,44 +205,20 @@ def check_placement(
             bad.append(f"neuron group {name}: placed {name in tables}, on host {name in host}")
     for t in tables.values():
         bad.extend(_coverage(t))
-    bits, share = _bits(profile), profile.core.conv_weight_sharing
-    use: dict[int, CoreUse] = defaultdict(CoreUse)
-    edges: list[np.ndarray] = []  # rows (source core, source id, element, destination core)
-    src_id = {name: i for i, name in enumerate(tables)}
     graded = profile.accepts_graded_input
+    ctx = (_bits(profile), profile.core.conv_weight_sharing, graded)
     sampled = False
     for t in tables.values():
-        node = graph.node(t.group)
-        shape = node.meta.shape
+        ranges = _split_ranges(graph, t, bad)
+        if t.parts > 1 and not graded and not profile.is_unconstrained:
+            bad.append(f"{t.group}: split into {t.parts} parts on a chip without graded spikes")
         flats = range(len(t.cores))
         if max_slices is not None and len(t.cores) > max_slices:
             flats = range(0, len(t.cores), -(-len(t.cores) // max_slices))
             sampled = True
         for flat in flats:
-            core = int(t.cores[flat])
-            idx = _tile_elements(t, flat, shape)
-            walk = _SliceWalk(graph, placement, t.group, bits, share)
-            walk.value(node.inputs[0], idx, False)
-            u = use[core]
-            u.neurons += len(idx)
-            u.syn_bits += walk.syn_bits
-            for src, parts in walk.sources.items():
-                arr = np.unique(np.concatenate(parts))
-                u.sources[src].append(arr)
-                if src in tables:
-                    multi = np.stack(np.unravel_index(arr, graph.meta(src).shape), axis=1)
-                    cores = _core_of(tables[src], multi)
-                    rows = np.stack(
-                        [cores, np.full_like(arr, src_id[src]), arr, np.full_like(arr, core)],
-                        axis=1,
-                    )
-                    edges.append(rows)
-                elif not graded and graph.meta(src).kind != "spike":
-                    bad.append(
-                        f"{t.group} tile {flat}: reads real host value {src} on a chip "
-                        "without graded spikes"
-                    )
-    return _limits(placement, profile, use, edges, sampled, bad)
+            _check_slice(graph, placement, t, flat, ctx, tables, ranges, tally)
+    return _limits(placement, profile, tally.use, tally.edges, sampled, bad)
 
 
 def _out_edges(edges: list[np.ndarray]) -> tuple[dict[int, int], dict[int, int]]:

@@ -20,6 +20,10 @@ HINTS = {
     "(core.bits_per_synapse), or pick a profile with more synapse memory per core",
     "fanin": "cut the layer's input channels (a grouped conv), shrink its kernel, or pick a "
     "profile with a larger core.max_fanin_axons",
+    "fanin_nograded": "splitting its input channels across cores needs graded spikes for the "
+    "partial sums (numerics.graded_spike_bits > 0), which this chip lacks; cut the layer's "
+    "input channels (a grouped conv), shrink its kernel, or pick a profile with a larger "
+    "core.max_fanin_axons",
     "fanout": "tile its consumers more coarsely (fewer channel tiles) or pick a profile with a "
     "larger core.max_fanout_edges",
     "dests": "give each consumer fewer slices or pick a profile with a larger core.max_dest_cores",
@@ -50,15 +54,17 @@ def no_fit(
     bounds: Mapping[str, float],
     limits: Mapping[str, float],
     profile: str,
+    graded: bool = True,
 ) -> PartitionError:
-    """The error for a group of which not even one neuron fits a core."""
+    """The error for a group of which not even one neuron fits a core (even split by inputs)."""
     bad = [r for r in RESOURCE_WORDS if bounds[r] > limits[r]]
     resource = bad[0] if bad else "neurons"
     layer = synapse_ops[0] if synapse_ops and resource in ("syn_bits", "fanin") else group.name
     where = f" (neurons {group.where()})" if layer != group.name else ""
+    hint = HINTS["fanin_nograded" if resource == "fanin" and not graded else resource]
     return PartitionError(
         f"layer {layer}{where} needs {amount(resource, bounds[resource])} for a single neuron "
-        f"but {profile} cores hold {amount(resource, limits[resource])}; {HINTS[resource]}"
+        f"but {profile} cores hold {amount(resource, limits[resource])}; {hint}"
     )
 
 

@@ -9,6 +9,13 @@ the pairs are |hull_d(source) ∩ s|, separable per axis, so they are enumerated
 
 Large terms are estimated from a uniform stride sample of destination tiles along H and W
 (weights scaled by the inverse sampling fraction); ``PairTerm.exact`` says which.
+
+Overlaps come from the exact per-axis read masks (``reads``), so a dilated conv charges a
+source neuron only to the slices whose kernel taps land on it. A group split by input
+channels has ``parts`` slices per tile (slice ``tile * parts + part``, part 0 the soma):
+spikes go to the part that holds their channels, and every other part sends its partial
+sums to the soma part, one graded packet per neuron and step (rate 1: a partial sum is
+sent every step, since with thousands of inputs it is almost never zero).
 """
 
 from __future__ import annotations
@@ -21,7 +28,8 @@ import numpy as np
 
 from sad_deploy.ir import Graph
 from sad_deploy.partition.groups import NeuronGroup
-from sad_deploy.partition.resources import Box, grid_box, group_resources
+from sad_deploy.partition.reads import Split, overlap_counts, source_masks
+from sad_deploy.partition.resources import grid_box, lengths
 from sad_deploy.partition.split import Tiling
 
 MAX_PAIRS_PER_TERM = 1_500_000
@@ -38,6 +46,11 @@ class PairTerm:
     src_grid: tuple[int, int, int, int]
     overlaps: tuple[tuple[np.ndarray, np.ndarray, np.ndarray], ...]
     scale: float
+    dst_parts: int = 1
+    dst_part: int = 0
+    src_parts: int = 1
+    src_part: int = 0
+    partial: bool = False
 
     @property
     def exact(self) -> bool:
@@ -57,14 +70,12 @@ class PairTerm:
 
 
 def axis_overlaps(
-    dst: tuple[np.ndarray, np.ndarray], src: tuple[np.ndarray, np.ndarray]
+    mask: np.ndarray, size: int, tile: int
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(dst tile, src tile, overlap length) for every overlapping pair along one axis."""
-    d_lo, d_hi = dst
-    s_lo, s_hi = src
-    length = np.minimum(d_hi[:, None], s_hi[None, :]) - np.maximum(d_lo[:, None], s_lo[None, :])
-    i, j = np.nonzero(length > 0)
-    return i.astype(np.int64), j.astype(np.int64), length[i, j].astype(np.float64)
+    """(dst tile, src tile, source positions read) for every reading pair along one axis."""
+    counts = overlap_counts(mask, size, tile)
+    i, j = np.nonzero(counts > 0)
+    return i.astype(np.int64), j.astype(np.int64), counts[i, j].astype(np.float64)
 
 
 def _sample(
@@ -91,38 +102,67 @@ def pair_terms(
     tilings: Mapping[str, Tiling],
     rates: Mapping[str, float],
     default_rate: float,
-    bits: int,
-    sharing: bool,
 ) -> list[PairTerm]:
-    """Every (destination group, on-core source group) term of the placed groups."""
+    """Every (destination slice set, on-core source group) term, plus partial-sum terms."""
     terms: list[PairTerm] = []
     for name, tiling in tilings.items():
         group = groups[name]
-        res = group_resources(graph, group, tiling.tile, bits, sharing)
-        for (kind, src), hb in res.hulls.items():
-            if kind != "core" or src not in tilings:
-                continue
-            src_t = tilings[src]
-            sbox = grid_box(groups[src].view, src_t.tile)
-            ov = [axis_overlaps(hb[a], sbox[a]) for a in range(4)]
-            full = _full_pairs(hb, ov)
-            sampled, scale = _sample(ov, tiling.grid)
-            terms.append(
-                PairTerm(
-                    dst=name,
-                    src=src,
-                    rate=rates.get(src, default_rate),
-                    dst_grid=tiling.grid,
-                    src_grid=src_t.grid,
-                    overlaps=tuple(sampled),
-                    scale=scale,
-                    _full=full,
+        for part in range(tiling.parts):
+            masks = source_masks(graph, group, tiling.tile, Split(tiling.parts, part))
+            for (kind, src), m in masks.items():
+                if kind != "core" or src not in tilings:
+                    continue
+                src_t = tilings[src]
+                view = groups[src].view
+                ov = [axis_overlaps(m[a], view[a], src_t.tile[a]) for a in range(4)]
+                full = _full_pairs(ov)
+                sampled, scale = _sample(ov, tiling.grid)
+                terms.append(
+                    PairTerm(
+                        dst=name,
+                        src=src,
+                        rate=rates.get(src, default_rate),
+                        dst_grid=tiling.grid,
+                        src_grid=src_t.grid,
+                        overlaps=tuple(sampled),
+                        scale=scale,
+                        dst_parts=tiling.parts,
+                        dst_part=part,
+                        src_parts=src_t.parts,
+                        _full=full,
+                    )
                 )
-            )
+            if part > 0:
+                terms.append(_partial_term(group, tiling, part))
     return terms
 
 
-def _full_pairs(hb: Box, ov: list[tuple[np.ndarray, np.ndarray, np.ndarray]]) -> float:
+def _partial_term(group: NeuronGroup, tiling: Tiling, part: int) -> PairTerm:
+    """Part ``part`` of every tile sends its partial sums to the tile's soma part."""
+    box = grid_box(group.view, tiling.tile)
+    ov = []
+    for a in range(4):
+        idx = np.arange(tiling.grid[a], dtype=np.int64)
+        ov.append((idx, idx, lengths(box[a]).astype(np.float64)))
+    full = _full_pairs(ov)
+    sampled, scale = _sample(ov, tiling.grid)
+    return PairTerm(
+        dst=group.name,
+        src=group.name,
+        rate=1.0,
+        dst_grid=tiling.grid,
+        src_grid=tiling.grid,
+        overlaps=tuple(sampled),
+        scale=scale,
+        dst_parts=tiling.parts,
+        src_parts=tiling.parts,
+        src_part=part,
+        partial=True,
+        _full=full,
+    )
+
+
+def _full_pairs(ov: list[tuple[np.ndarray, np.ndarray, np.ndarray]]) -> float:
     return float(math.prod(float(o[2].sum()) for o in ov))
 
 
@@ -148,7 +188,8 @@ def core_edges(
     """(src core, dst core, weight, term) arrays per term, given each group's tile -> core."""
     for term in terms:
         d, s, w = expand(term)
-        yield cores[term.src][s], cores[term.dst][d], w, term
+        src = cores[term.src][s * term.src_parts + term.src_part]
+        yield src, cores[term.dst][d * term.dst_parts + term.dst_part], w, term
 
 
 @dataclass(frozen=True, slots=True)
@@ -160,6 +201,7 @@ class Costs:
     hops: float
     chip_crossings: float
     exact: bool
+    partial: float = 0.0
 
     @property
     def packets(self) -> float:
@@ -175,16 +217,18 @@ def traffic_costs(
 ) -> Costs:
     """Packets, intra-core pairs, spike x hops and chip crossings (xyz: global core coords)."""
     pairs = sum(t.total() for t in terms)
-    intra = hops = cross = 0.0
+    intra = hops = cross = partial = 0.0
     exact = True
     for s, d, w, term in core_edges(terms, cores):
         exact &= term.exact
         same = s == d
         intra += float(w[same].sum())
+        if term.partial:
+            partial += float(w[~same].sum())
         dist = np.abs(xyz[s] - xyz[d]).sum(axis=1)
         hops += float((w * dist).sum())
         cross += float(w[chip_of[s] != chip_of[d]].sum())
     if not exact:
         # Sampled terms estimate intra-core pairs too; keep the estimate within the exact total.
         intra = min(intra, pairs)
-    return Costs(pairs, intra, hops, cross, exact)
+    return Costs(pairs, intra, hops, cross, exact, partial)

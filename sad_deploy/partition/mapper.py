@@ -12,6 +12,7 @@ from sad_deploy.errors import PartitionError
 from sad_deploy.hwprofile import HardwareProfile
 from sad_deploy.ir import Graph
 from sad_deploy.partition import errors as perr
+from sad_deploy.partition.choose import choose_tile
 from sad_deploy.partition.groups import NeuronGroup, find_groups
 from sad_deploy.partition.hypergraph import pair_terms, traffic_costs
 from sad_deploy.partition.intervals import GLUE
@@ -23,6 +24,7 @@ from sad_deploy.partition.place import (
     sequential_cores,
 )
 from sad_deploy.partition.placement import CorePositions, Placement, SliceTable, Traffic
+from sad_deploy.partition.reads import consumer_masks, part_bounds, split_ops, synapse_channels
 from sad_deploy.partition.refine import refine_chips, refine_swaps
 from sad_deploy.partition.resources import bits_per_synapse, group_resources
 from sad_deploy.partition.split import (
@@ -30,7 +32,7 @@ from sad_deploy.partition.split import (
     Consumer,
     SplitContext,
     Tiling,
-    choose_tile,
+    allowances,
     core_limits,
     make_tiling,
     tile_bounds,
@@ -49,6 +51,7 @@ class Plan:
     tilings: dict[str, Tiling]
     bounds: dict[str, dict[str, float]]
     ctx: SplitContext
+    coarse: frozenset[str] = frozenset()
 
 
 def _host_groups(
@@ -66,6 +69,15 @@ def _host_groups(
     )
 
 
+class _CoarserConsumers(Exception):
+    """Sequential fill tiled a group's consumers so finely that its fan-out cannot fit."""
+
+    def __init__(self, group: str, error: PartitionError) -> None:
+        super().__init__(group)
+        self.group = group
+        self.error = error
+
+
 def plan_tilings(
     graph: Graph,
     profile: HardwareProfile,
@@ -74,10 +86,40 @@ def plan_tilings(
     default_rate: float,
     multiplex_batch: bool,
 ) -> Plan:
-    """Find the groups, put host-fed ones on the host, tile the rest (reverse topological)."""
+    """Find the groups, put host-fed ones on the host, tile the rest (reverse topological).
+
+    Sequential fill cuts consumers into the smallest slices; where that leaves a producer's
+    neuron more destination slices than its fan-out allows, those consumers are tiled as
+    the optimized strategy would (coarser) and the plan is redone, so the baseline maps
+    wherever the optimized strategy does.
+    """
     found = list(find_groups(graph).groups)
     if multiplex_batch:
         found = [replace(g, view=(1, *g.view[1:])) for g in found]
+    coarse: set[str] = set()
+    while True:
+        try:
+            return _plan(graph, profile, found, strategy, rates, default_rate, frozenset(coarse))
+        except _CoarserConsumers as short:
+            readers = {
+                g.name
+                for g in found
+                if any(t.kind == "core" and t.value == short.group for t in g.terms)
+            }
+            if readers <= coarse:  # already coarse: report the fan-out shortage itself
+                raise short.error from None
+            coarse |= readers
+
+
+def _plan(
+    graph: Graph,
+    profile: HardwareProfile,
+    found: list[NeuronGroup],
+    strategy: str,
+    rates: Mapping[str, float],
+    default_rate: float,
+    coarse: frozenset[str],
+) -> Plan:
     host = _host_groups(graph, found, profile)
     groups = {g.name: g for g in found}
     consumers: dict[str, list[Consumer]] = {}
@@ -89,26 +131,81 @@ def plan_tilings(
         rates=rates,
         default_rate=default_rate,
         consumers=consumers,
+        graded=profile.accepts_graded_input and not profile.is_unconstrained,
+        allowance=allowances(graph, found, host, limits, profile),
     )
     tilings: dict[str, Tiling] = {}
     bounds: dict[str, dict[str, float]] = {}
     for group in reversed(found):
         if group.name in host:
             continue
-        tile = choose_tile(graph, group, ctx, strategy)
-        if tile is None:
-            synapses = [t.value for t in group.terms if t.kind == "synapse"]
-            one = tile_bounds(graph, group, (1, 1, 1, 1), ctx)
-            lims = {r: limits.get(r) for r in RESOURCES}
-            raise perr.no_fit(group, synapses, one, lims, profile.name)
-        tilings[group.name] = make_tiling(group, tile)
-        bounds[group.name] = tile_bounds(graph, group, tile, ctx)
-        res = group_resources(graph, group, tile, ctx.bits, ctx.sharing)
-        for (kind, src), hb in res.hulls.items():
-            if kind == "core" and src not in host:
-                consumers.setdefault(src, []).append(Consumer(hb))
+        how = "optimized" if group.name in coarse else strategy
+        choice = choose_tile(graph, group, ctx, how)
+        if choice is None:
+            raise _no_fit(graph, group, ctx, profile, how)
+        tile, parts = choice
+        tilings[group.name] = make_tiling(group, tile, parts)
+        bounds[group.name] = tile_bounds(graph, group, tile, ctx, parts)
+        for src, m in consumer_masks(graph, group, tile, parts).items():
+            if src not in host:
+                consumers.setdefault(src, []).append(Consumer(m))
     ordered = {g.name: tilings[g.name] for g in found if g.name in tilings}
-    return Plan(groups, host, ordered, bounds, ctx)
+    return Plan(groups, host, ordered, bounds, ctx, coarse)
+
+
+def _no_fit(
+    graph: Graph,
+    group: NeuronGroup,
+    ctx: SplitContext,
+    profile: HardwareProfile,
+    strategy: str,
+) -> Exception:
+    """A PartitionError, or (sequential fill, fan-out short) a request for coarser consumers."""
+    one = tile_bounds(graph, group, (1, 1, 1, 1), ctx)
+    lims = {r: ctx.limits.get(r) for r in RESOURCES}
+    over = {r for r in RESOURCES if one[r] > lims[r]}
+    synapses = [t.value for t in group.terms if t.kind == "synapse"]
+    error = perr.no_fit(group, synapses, one, lims, profile.name, ctx.graded)
+    if strategy == "sequential" and over and over <= {"fanout", "dests"}:
+        return _CoarserConsumers(group.name, error)
+    return error
+
+
+def _slice_table(graph: Graph, plan: Plan, name: str, cores: np.ndarray) -> SliceTable:
+    """The slice table of one group; a split group's parts 1.. go to ``part_cores``."""
+    t = plan.tilings[name]
+    by_tile = cores.astype(np.int64).reshape(t.n_tiles, t.parts)
+    if t.parts == 1:
+        return SliceTable(name, plan.groups[name].view, t.tile, t.grid, by_tile[:, 0].copy())
+    splits = tuple(
+        (op, part_bounds(synapse_channels(graph, op), t.parts))
+        for op in split_ops(plan.groups[name])
+    )
+    return SliceTable(
+        name,
+        plan.groups[name].view,
+        t.tile,
+        t.grid,
+        by_tile[:, 0].copy(),
+        t.parts,
+        by_tile[:, 1:].copy(),
+        splits,
+    )
+
+
+def _split_notes(plan: Plan) -> list[str]:
+    notes = [
+        f"input-channel split: {name} in {t.parts} parts per tile, partial sums to the soma "
+        "core as graded spikes every step"
+        for name, t in plan.tilings.items()
+        if t.parts > 1
+    ]
+    if plan.coarse:
+        notes.append(
+            f"{len(plan.coarse)} groups tiled as optimized: sequential fill left their "
+            "producers more destination slices than fan-out edges"
+        )
+    return notes
 
 
 def _allowed_chips(profile: HardwareProfile, chips: int | None) -> float:
@@ -177,7 +274,7 @@ def _host_traffic(
 
 def _assign(plan: Plan, strategy: str) -> dict[str, np.ndarray]:
     infos = [
-        SliceInfo(name, i, t.grid, t.tile, plan.groups[name].view, plan.bounds[name])
+        SliceInfo(name, i, t.grid, t.tile, plan.groups[name].view, plan.bounds[name], t.parts)
         for i, (name, t) in enumerate(plan.tilings.items())
     ]
     if strategy == "sequential":
@@ -220,10 +317,9 @@ def partition(
     allowed = _allowed_chips(profile, chips)
     if n_chips > allowed:
         raise perr.too_many_chips(n_cores, n_chips, int(allowed), per_chip, profile.name)
-    terms = pair_terms(
-        graph, plan.groups, plan.tilings, rates, default_rate, plan.ctx.bits, plan.ctx.sharing
-    )
+    terms = pair_terms(graph, plan.groups, plan.tilings, rates, default_rate)
     notes = [f"rates: {default_rate} spikes/neuron/step where a group has no calibrated rate"]
+    notes += _split_notes(plan)
     if multiplex_batch:
         notes.append("batch axis time-multiplexed: latency of multi-image stages x batch size")
     if strategy == "optimized" and not profile.is_unconstrained:
@@ -239,12 +335,12 @@ def partition(
     to_host, to_core = _host_traffic(graph, plan, rates, default_rate)
     node_group, host_nodes = _node_groups(graph, plan)
     all_cores = [v for v in cores.values() if len(v)]
-    used = np.unique(np.concatenate(all_cores)) if all_cores else np.zeros(0, dtype=np.int64)
+    taken = np.zeros(n_slots, dtype=bool)
+    for arr in all_cores:  # a mask, not np.unique: millions of cores, no sort needed
+        taken[arr] = True
+    used = np.flatnonzero(taken).astype(np.int64)
     positions = CorePositions(used, chip[used], local[used], xyz[used])
-    slices = tuple(
-        SliceTable(n, plan.groups[n].view, t.tile, t.grid, cores[n].astype(np.int64))
-        for n, t in plan.tilings.items()
-    )
+    slices = tuple(_slice_table(graph, plan, n, cores[n]) for n in plan.tilings)
     traffic = Traffic(
         packets=costs.packets,
         intra_core_pairs=costs.intra,
@@ -253,6 +349,7 @@ def partition(
         core_to_host_spikes=to_host,
         host_to_core_values=to_core,
         exact=costs.exact,
+        partial_sum_packets=costs.partial,
     )
     return Placement(
         profile=profile.name,
@@ -264,7 +361,7 @@ def partition(
         host_groups=plan.host_groups,
         traffic=traffic,
         cores_used=len(used),
-        chips_used=len(np.unique(positions.chip)),
+        chips_used=int(np.count_nonzero(np.bincount(positions.chip))) if len(used) else 0,
         core_lower_bound=lower_bound(graph, plan),
         cores_per_chip=per_chip,
         chip_shape=shape,

@@ -5,7 +5,8 @@
   index order. This is the PACMAN/Lava-style baseline.
 * ``optimized``:
   1. slices are ordered by locality: image, Morton code of the tile centre in normalised
-     (H, W) coordinates (conv stacks keep layers spatially aligned), layer, channel tile;
+     (H, W) coordinates (conv stacks keep layers spatially aligned), layer, channel tile,
+     input-channel part (the parts of a split tile sit next to each other);
   2. consecutive slices share a core while the summed per-slice bounds fit (small layers);
   3. cores go to chips: either cut in locality order, or by a (lambda-1) hypergraph partition
      of coarse core blocks (Mt-KaHyPar if installed, else METIS on the weighted graph), the
@@ -38,6 +39,7 @@ class SliceInfo:
     tile: tuple[int, int, int, int]
     view: tuple[int, int, int, int]
     bounds: Mapping[str, float]
+    parts: int = 1
 
 
 def _morton(h: np.ndarray, w: np.ndarray, bits: int = 10) -> np.ndarray:
@@ -49,7 +51,7 @@ def _morton(h: np.ndarray, w: np.ndarray, bits: int = 10) -> np.ndarray:
 
 
 def _tile_keys(info: SliceInfo) -> np.ndarray:
-    """(image, morton, layer, channel tile, flat) sort keys of every tile of a group."""
+    """(image, morton, layer, channel tile, part, slice) sort keys of every slice of a group."""
     n, c, h, w = np.meshgrid(*(np.arange(g) for g in info.grid), indexing="ij")
     scale = 1 << 10
     hc = ((h * info.tile[2] + np.minimum((h + 1) * info.tile[2], info.view[2])) * scale) // (
@@ -61,7 +63,11 @@ def _tile_keys(info: SliceInfo) -> np.ndarray:
     code = _morton(np.minimum(hc, scale - 1), np.minimum(wc, scale - 1))
     flat = np.arange(math.prod(info.grid)).reshape(info.grid)
     cols = [n, code, np.full_like(n, info.order), c, flat]
-    return np.stack([x.ravel() for x in cols], axis=1)
+    base = np.stack([x.ravel() for x in cols], axis=1)
+    k = info.parts
+    rows = np.repeat(base, k, axis=0)
+    part = np.tile(np.arange(k), len(base))
+    return np.column_stack([rows[:, :4], part, rows[:, 4] * k + part])
 
 
 def sequential_cores(infos: list[SliceInfo]) -> dict[str, np.ndarray]:
@@ -69,7 +75,7 @@ def sequential_cores(infos: list[SliceInfo]) -> dict[str, np.ndarray]:
     out: dict[str, np.ndarray] = {}
     nxt = 0
     for info in sorted(infos, key=lambda i: i.order):
-        count = math.prod(info.grid)
+        count = math.prod(info.grid) * info.parts
         out[info.name] = np.arange(nxt, nxt + count, dtype=np.int64)
         nxt += count
     return out
@@ -110,7 +116,7 @@ def packed_cores(infos: list[SliceInfo], limits: Mapping[str, float]) -> dict[st
     start = 0
     for gi, info in enumerate(infos):
         count = len(keys[gi])
-        flat = allk[start : start + count, 4]
+        flat = allk[start : start + count, -1]
         arr = np.empty(count, dtype=np.int64)
         arr[flat] = inverse[start : start + count]
         result[info.name] = arr

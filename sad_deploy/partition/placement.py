@@ -7,6 +7,12 @@ coordinates in the chip mesh (``chip_shape``, first dimension fastest). The slic
 ``[n*tN:(n+1)*tN, c*tC:(c+1)*tC, h*tH:(h+1)*tH, w*tW:(w+1)*tW]`` of the group's (N, C, H, W)
 view and sits on core ``cores[((n*gC + c)*gH + h)*gW + w]``.
 
+A group split by input channels (``parts`` > 1) has, per tile, its soma on ``cores`` (where its
+neurons live and spike from) and parts 1.. on ``part_cores[tile, part - 1]``; part k holds, of
+every synapse op named in ``splits``, the input channels whose offset inside the op's channel
+group lies in [bounds[k], bounds[k + 1]), and sends its partial sums to the soma as graded
+spikes. Part 0 (the soma) also holds the group's direct (synapse-free) inputs.
+
 Saved as JSON with sorted keys (deterministic bytes for equal placements).
 """
 
@@ -33,17 +39,14 @@ class SliceTable:
     tile: tuple[int, int, int, int]
     grid: tuple[int, int, int, int]
     cores: np.ndarray
+    parts: int = 1
+    part_cores: np.ndarray = field(default_factory=lambda: np.zeros((0, 0), dtype=np.int64))
+    splits: tuple[tuple[str, tuple[int, ...]], ...] = ()
 
     def __eq__(self, other: object) -> bool:
         if not isinstance(other, SliceTable):
             return NotImplemented
-        same = (self.group, self.view, self.tile, self.grid) == (
-            other.group,
-            other.view,
-            other.tile,
-            other.grid,
-        )
-        return same and bool(np.array_equal(self.cores, other.cores))
+        return self.to_dict() == other.to_dict()
 
     __hash__ = None  # type: ignore[assignment]
 
@@ -55,7 +58,16 @@ class SliceTable:
             "tile": list(self.tile),
             "grid": list(self.grid),
             "cores": self.cores.tolist(),
+            "parts": self.parts,
+            "part_cores": self.part_cores.tolist() if self.parts > 1 else [],
+            "splits": [[op, list(b)] for op, b in self.splits],
         }
+
+    def part_core(self, flat: int, part: int) -> int:
+        """The core of input-channel part ``part`` of tile ``flat`` (part 0: the soma)."""
+        if part == 0:
+            return int(self.cores[flat])
+        return int(self.part_cores[flat, part - 1])
 
     def tile_box(self, flat: int) -> tuple[tuple[int, int], ...]:
         """The [lo, hi) box of tile ``flat`` on each axis."""
@@ -113,7 +125,9 @@ class Traffic:
     bound where slices share a core); ``spike_hops``: packets x mesh hops (global Manhattan
     distance over tiles, chip meshes placed side by side); ``chip_crossings``: packets whose
     source and destination chips differ; ``exact`` is False when hop sums were estimated
-    from a uniform sample of destination tiles.
+    from a uniform sample of destination tiles. ``partial_sum_packets``: the graded packets
+    of input-channel split groups (partial sums to the soma core, one per neuron, part and
+    step), already included in ``packets`` and ``spike_hops``.
     """
 
     packets: float
@@ -123,6 +137,7 @@ class Traffic:
     core_to_host_spikes: float
     host_to_core_values: float
     exact: bool = True
+    partial_sum_packets: float = 0.0
 
 
 @dataclass(frozen=True, slots=True, eq=False)
@@ -206,6 +221,9 @@ class Placement:
                 t4(s["tile"]),
                 t4(s["grid"]),
                 np.asarray(s["cores"], dtype=np.int64),
+                int(s.get("parts", 1)),
+                _part_cores(s),
+                tuple((op, tuple(int(x) for x in b)) for op, b in s.get("splits", [])),
             )
             for s in data["slices"]
         )
@@ -239,3 +257,10 @@ class Placement:
 
 def _tuple4(v: list[int]) -> tuple[int, int, int, int]:
     return (int(v[0]), int(v[1]), int(v[2]), int(v[3]))
+
+
+def _part_cores(s: dict[str, Any]) -> np.ndarray:
+    parts = int(s.get("parts", 1))
+    if parts <= 1:
+        return np.zeros((0, 0), dtype=np.int64)
+    return np.asarray(s["part_cores"], dtype=np.int64).reshape(len(s["cores"]), parts - 1)

@@ -128,6 +128,8 @@ def refine_chips(
     block = max(1, math.ceil(n_cores / MAX_BLOCKS), per_chip // 8)
     while per_chip % block:
         block -= 1
+    if block >= per_chip:  # a block per chip: any block -> chip map cuts the same edges
+        return identity, "locality cut (too many chips to coarsen below one block per chip)"
     n_blocks = math.ceil(n_cores / block)
     sizes = np.array([min(block, n_cores - b * block) for b in range(n_blocks)])
     edges = block_edges(terms, cores, block, n_blocks)

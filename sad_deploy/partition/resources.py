@@ -13,6 +13,11 @@ separable terms, scale * f_N[i] * f_C[j] * f_H[k] * f_W[l], with one factor arra
   kh * kw weights, whatever the spatial extent;
 * fan-in axons: per source value, the hull of the boxes of that source over all paths.
 
+With ``parts`` > 1 (input-channel splitting, see ``reads.Split``) the resources bound every
+part of a tile at once: each synapse op keeps at most ceil(C/parts) of its input channels per
+channel group, and the soma part (the worst one) adds the direct terms plus one input axon
+and one stored synapse per neuron for each of the other parts' partial sums.
+
 Since every factor is non-negative, max over tiles of a sum is at most the sum of the
 per-term products of per-axis maxima (``Resource.bound``); ``Resource.grid`` is exact.
 """
@@ -81,12 +86,15 @@ def propagate(graph: Graph, path: tuple[Step, ...], box: Box) -> Box:
     return propagate_counted(graph, path, box)[0]
 
 
-def propagate_counted(graph: Graph, path: tuple[Step, ...], box: Box) -> tuple[Box, list[IntArray]]:
+def propagate_counted(
+    graph: Graph, path: tuple[Step, ...], box: Box, parts: int = 1
+) -> tuple[Box, list[IntArray]]:
     """The box along ``path`` and, per axis, an upper bound on the elements actually read.
 
     Counts start at the box lengths; a conv recounts the distinct positions its kernel
     reads (exact for dilation), other ops keep min(count * taps, length) (an op maps each
-    output to at most ``taps`` inputs per axis: 2 for bilinear, else 1).
+    output to at most ``taps`` inputs per axis: 2 for bilinear, else 1). With ``parts`` > 1 a
+    synapse op's input channels count at most ceil(per group / parts) per channel group.
     """
     out = list(box)
     counts = [lengths(iv) for iv in box]
@@ -112,6 +120,9 @@ def propagate_counted(graph: Graph, path: tuple[Step, ...], box: Box) -> tuple[B
                 counts[axis] = np.minimum(distinct, new_len)
             elif isinstance(op, Conv2d | Linear):
                 counts[axis] = new_len
+                if axis == 1 and parts > 1:
+                    per = ctx.in_view[1] // (op.groups if isinstance(op, Conv2d) else 1)
+                    counts[axis] = np.minimum(new_len, (new_len // per) * -(-per // parts))
             else:
                 taps = 2 if glue_taps(op) > 1 and axis >= 2 else 1
                 counts[axis] = np.minimum(counts[axis] * taps, new_len)
@@ -183,17 +194,19 @@ class GroupResources:
     counts: dict[tuple[str, str], list[IntArray]]
 
 
-def _conv_factors(graph: Graph, term: Term, box: Box, shared: bool) -> tuple[float, Factors]:
+def _conv_factors(
+    graph: Graph, term: Term, box: Box, shared: bool, parts: int = 1
+) -> tuple[float, Factors]:
     node = graph.node(term.value)
     op = node.op
     x_meta = graph.meta(node.inputs[0])
     n_len, c_len = lengths(box[0]), lengths(box[1])
     if isinstance(op, Linear):
-        f_in = float(x_meta.shape[-1])
+        f_in = float(-(-x_meta.shape[-1] // parts))
         return f_in, (n_len, c_len, lengths(box[2]), lengths(box[3]))
     assert isinstance(op, Conv2d)
     w = graph.params[op.weight].shape
-    c_in_g = float(w[1])
+    c_in_g = float(-(-w[1] // parts))
     if shared:
         on = [(lengths(b) > 0).astype(np.int64) for b in box]
         return c_in_g * w[2] * w[3], (on[0], c_len, on[2], on[3])
@@ -216,9 +229,17 @@ def _path_taps(graph: Graph, path: tuple[Step, ...]) -> int:
 
 
 def group_resources(
-    graph: Graph, group: NeuronGroup, tile: tuple[int, int, int, int], bits: int, sharing: bool
+    graph: Graph,
+    group: NeuronGroup,
+    tile: tuple[int, int, int, int],
+    bits: int,
+    sharing: bool,
+    parts: int = 1,
 ) -> GroupResources:
-    """Neurons, synapses, synapse bits and fan-in of every tile of ``group`` cut by ``tile``."""
+    """Neurons, synapses, synapse bits and fan-in of every tile of ``group`` cut by ``tile``.
+
+    With ``parts`` > 1 the values bound every input-channel part of a tile (module docstring).
+    """
     box = grid_box(group.view, tile)
     neuron_f: Factors = (lengths(box[0]), lengths(box[1]), lengths(box[2]), lengths(box[3]))
     syn: list[tuple[float, Factors]] = []
@@ -227,13 +248,13 @@ def group_resources(
     by_count: dict[tuple[str, str], list[list[IntArray]]] = {}
     through_synapse = {t.value for t in group.terms if t.kind == "synapse"}
     for term in group.terms:
-        tbox, tcount = propagate_counted(graph, term.path, box)
+        tbox, tcount = propagate_counted(graph, term.path, box, parts)
         if term.kind == "synapse":
             op = graph.node(term.value).op
-            scale, f = _conv_factors(graph, term, tbox, shared=False)
+            scale, f = _conv_factors(graph, term, tbox, False, parts)
             syn.append((scale, f))
             if sharing and isinstance(op, Conv2d):
-                mem.append(_conv_factors(graph, term, tbox, shared=True))
+                mem.append(_conv_factors(graph, term, tbox, True, parts))
             else:
                 mem.append((scale, f))
             continue
@@ -246,6 +267,10 @@ def group_resources(
     hulls = {key: hull(boxes) for key, boxes in by_source.items()}
     counts = {key: hull_counts(by_source[key], by_count[key]) for key in by_source}
     fanin = [(1.0, tuple(c)) for c in counts.values()]
+    if parts > 1:  # the soma part receives the other parts' partial sums, one axon each
+        fanin.append((float(parts - 1), neuron_f))
+        syn.append((float(parts - 1), neuron_f))
+        mem.append((float(parts - 1), neuron_f))
     return GroupResources(
         neurons=Resource(((1.0, neuron_f),)),
         synapses=Resource(tuple(syn)),

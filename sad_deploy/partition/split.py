@@ -4,12 +4,7 @@ Groups are tiled in reverse topological order, so a group's consumers are alread
 its fan-out (core-to-core output edges: for each neuron, one per destination slice) is known
 for every candidate tile. Tiles never span the batch axis (N).
 
-* ``optimized``: tile sizes t = ceil(size / m) along C, H and W (balanced cuts); among the
-  feasible candidates within 2 % (or one core) of the fewest cores, the one receiving the
-  fewest spike packets (rate-weighted (neuron, destination slice) pairs) wins.
-* ``sequential``: consecutive neurons in row-major order fill each core (PACMAN-style fixed
-  atoms per core), cut at row ends: tiles (1, 1, 1, n), then whole rows (1, 1, k, W), then whole
-  planes (1, m, H, W); the largest fitting n.
+How a tile is chosen per strategy, and input-channel splitting: ``choose``.
 
 Candidates are screened with ``Resource.bound`` (an upper bound on the largest tile), so any
 chosen tiling fits.
@@ -19,14 +14,15 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from sad_deploy.hwprofile import HardwareProfile
 from sad_deploy.ir import Graph
 from sad_deploy.partition.groups import NeuronGroup
-from sad_deploy.partition.resources import Box, group_resources
+from sad_deploy.partition.reads import Masks
+from sad_deploy.partition.resources import bits_per_synapse, group_resources
 
 RESOURCES = ("neurons", "syn_bits", "fanin", "fanout", "dests")
 
@@ -68,34 +64,23 @@ def core_limits(profile: HardwareProfile) -> Limits:
 
 @dataclass(frozen=True, slots=True)
 class Consumer:
-    """One dendritic source hull of a consumer in this group's coordinates (fixed tiling)."""
+    """The exact per-axis read masks of one consumer slice set (one part) of this group."""
 
-    box: Box
-
-
-def _cov_prefix(size: int, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
-    """Prefix sums of how many intervals cover each element."""
-    diff = np.zeros(size + 1, dtype=np.int64)
-    keep = hi > lo
-    np.add.at(diff, lo[keep], 1)
-    np.add.at(diff, hi[keep], -1)
-    return np.concatenate([[0], np.cumsum(np.cumsum(diff)[:size])])
+    masks: Masks
 
 
 def _out_factors(consumer: Consumer, axis: int, size: int, t: int) -> tuple[np.ndarray, np.ndarray]:
-    """Per source tile along ``axis``: covered (neuron, slice) pairs and overlapping slices."""
-    lo, hi = consumer.box[axis]
-    tl = np.arange(0, size, t, dtype=np.int64)
-    th = np.minimum(tl + t, size)
-    pre = _cov_prefix(size, lo, hi)
-    pairs = pre[th] - pre[tl]
-    full = hi > lo
-    los, his = np.sort(lo[full]), np.sort(hi[full])
-    count = np.searchsorted(los, th, side="left") - np.searchsorted(his, tl, side="right")
+    """Per source tile along ``axis``: (neuron, slice) pairs read and slices reading it."""
+    mask = consumer.masks[axis][:, :size]
+    starts = np.arange(0, size, t)
+    if mask.shape[0] == 0:
+        return np.zeros(len(starts)), np.zeros(len(starts))
+    pairs = np.add.reduceat(mask.sum(axis=0).astype(np.float64), starts)
+    count = np.logical_or.reduceat(mask, starts, axis=1).sum(axis=0).astype(np.float64)
     return pairs, count
 
 
-def _axis_candidates(size: int, cap: int = 64) -> list[int]:
+def axis_candidates(size: int, cap: int = 64) -> list[int]:
     """Balanced tile sizes ceil(size / m), at most ``cap`` of them (geometric in m)."""
     values = sorted({-(-size // m) for m in range(1, size + 1)}, reverse=True)
     if len(values) <= cap:
@@ -119,13 +104,15 @@ def _terms_of(
     group: NeuronGroup,
     tile: tuple[int, int, int, int],
     ctx: SplitContext,
+    parts: int = 1,
 ) -> dict[str, list[tuple[float, tuple[np.ndarray, ...]]]]:
-    res = group_resources(graph, group, tile, ctx.bits, ctx.sharing)
+    res = group_resources(graph, group, tile, ctx.bits, ctx.sharing, parts)
     out: dict[str, list[tuple[float, tuple[np.ndarray, ...]]]] = {
         "neurons": list(res.neurons.terms),
         "syn_bits": list(res.syn_bits.terms),
         "fanin": list(res.fanin.terms),
         "in_packets": [],
+        "in_pairs": [],
         "fanout": [],
         "dests": [],
     }
@@ -133,6 +120,7 @@ def _terms_of(
         if key[0] == "core":
             rate = ctx.rates.get(key[1], ctx.default_rate)
             out["in_packets"].append((rate, tuple(cnt)))
+            out["in_pairs"].append((1.0, tuple(cnt)))
     for cons in ctx.consumers.get(group.name, []):
         pairs = [_out_factors(cons, a, group.view[a], tile[a]) for a in range(4)]
         out["fanout"].append((1.0, tuple(p for p, _ in pairs)))
@@ -150,10 +138,18 @@ class SplitContext:
     rates: Mapping[str, float]
     default_rate: float
     consumers: Mapping[str, list[Consumer]]
+    graded: bool = False
+    #: per producer group, the cores it needs anyway (neurons, memory) over its consumers
+    allowance: Mapping[str, float] = field(default_factory=dict)
 
 
 def axis_stats(
-    graph: Graph, group: NeuronGroup, axis: int, sizes: list[int], ctx: SplitContext
+    graph: Graph,
+    group: NeuronGroup,
+    axis: int,
+    sizes: list[int],
+    ctx: SplitContext,
+    parts: int = 1,
 ) -> AxisStats:
     """Factor maxima and sums along ``axis`` for each candidate tile size (others whole)."""
     per: list[dict[str, list[tuple[float, tuple[np.ndarray, ...]]]]] = []
@@ -161,7 +157,7 @@ def axis_stats(
         tile = list(group.view)
         tile[0] = 1
         tile[axis] = t
-        per.append(_terms_of(graph, group, (tile[0], tile[1], tile[2], tile[3]), ctx))
+        per.append(_terms_of(graph, group, (tile[0], tile[1], tile[2], tile[3]), ctx, parts))
     maxes, sums, scales = {}, {}, {}
     for name in per[0]:
         n_terms = len(per[0][name])
@@ -198,28 +194,42 @@ class Tiling:
     group: str
     tile: tuple[int, int, int, int]
     grid: tuple[int, int, int, int]
+    parts: int = 1
 
     @property
     def n_tiles(self) -> int:
-        """Number of tiles (slices)."""
+        """Number of tiles (a tile of a split group has ``parts`` slices)."""
         return math.prod(self.grid)
 
+    @property
+    def n_slices(self) -> int:
+        """Number of slices: tiles x input-channel parts."""
+        return self.n_tiles * self.parts
 
-def make_tiling(group: NeuronGroup, tile: tuple[int, int, int, int]) -> Tiling:
-    """The Tiling of ``group`` cut by ``tile``."""
+
+def make_tiling(group: NeuronGroup, tile: tuple[int, int, int, int], parts: int = 1) -> Tiling:
+    """The Tiling of ``group`` cut by ``tile`` (and into ``parts`` input-channel parts)."""
     grid = tuple(-(-s // t) for s, t in zip(group.view, tile, strict=True))
-    return Tiling(group.name, tile, (grid[0], grid[1], grid[2], grid[3]))
+    return Tiling(group.name, tile, (grid[0], grid[1], grid[2], grid[3]), parts)
 
 
 def tile_bounds(
-    graph: Graph, group: NeuronGroup, tile: tuple[int, int, int, int], ctx: SplitContext
+    graph: Graph,
+    group: NeuronGroup,
+    tile: tuple[int, int, int, int],
+    ctx: SplitContext,
+    parts: int = 1,
 ) -> dict[str, float]:
-    """Upper bounds on each resource of the largest tile of one tiling."""
-    terms = _terms_of(graph, group, tile, ctx)
-    return {
+    """Upper bounds on each resource of the largest slice of one tiling (all parts)."""
+    terms = _terms_of(graph, group, tile, ctx, parts)
+    out = {
         name: float(sum(s * math.prod(float(x.max(initial=0)) for x in f) for s, f in terms[name]))
         for name in RESOURCES
     }
+    if parts > 1:  # a partial part: one edge per neuron, to the soma's core
+        out["fanout"] = max(out["fanout"], out["neurons"])
+        out["dests"] = max(out["dests"], 1.0)
+    return out
 
 
 def fits(bounds: Mapping[str, float], limits: Limits) -> bool:
@@ -227,58 +237,25 @@ def fits(bounds: Mapping[str, float], limits: Limits) -> bool:
     return all(bounds[r] <= limits.get(r) for r in RESOURCES)
 
 
-def _sequential_tile(graph: Graph, group: NeuronGroup, ctx: SplitContext) -> tuple[int, ...] | None:
-    """The largest row-major run of neurons that fits (binary search per family)."""
-    _, c, h, w = group.view
-    families = [
-        (c, lambda m: (1, m, h, w)),
-        (h, lambda k: (1, 1, k, w)),
-        (w, lambda n: (1, 1, 1, n)),
-    ]
-    for size, make in families:
-        if not fits(tile_bounds(graph, group, make(1), ctx), ctx.limits):
+def allowances(
+    graph: Graph,
+    found: list[NeuronGroup],
+    host: tuple[str, ...],
+    limits: Limits,
+    profile: HardwareProfile,
+) -> dict[str, float]:
+    """Per on-core group: its neuron / memory core bound, shared among its consumers."""
+    readers: dict[str, int] = {}
+    for g in found:
+        for src in {t.value for t in g.terms if t.kind == "core"}:
+            readers[src] = readers.get(src, 0) + (g.name not in host)
+    bits, sharing = bits_per_synapse(profile), profile.core.conv_weight_sharing
+    out: dict[str, float] = {}
+    for g in found:
+        if g.name in host or not readers.get(g.name):
             continue
-        lo, hi = 1, size
-        while lo < hi:
-            mid = (lo + hi + 1) // 2
-            if fits(tile_bounds(graph, group, make(mid), ctx), ctx.limits):
-                lo = mid
-            else:
-                hi = mid - 1
-        return tuple(make(lo))
-    return None
-
-
-def _optimized_tile(graph: Graph, group: NeuronGroup, ctx: SplitContext) -> tuple[int, ...] | None:
-    """The balanced tile with (nearly) the fewest cores and the fewest incoming packets."""
-    _, c, h, w = group.view
-    whole = (1, c, h, w)
-    if fits(tile_bounds(graph, group, whole, ctx), ctx.limits):
-        return whole
-    stats = [axis_stats(graph, group, 0, [1], ctx)]
-    stats += [axis_stats(graph, group, a, _axis_candidates(group.view[a]), ctx) for a in (1, 2, 3)]
-    ok = np.ones(tuple(len(s.sizes) for s in stats), dtype=bool)
-    for name in RESOURCES:
-        ok &= combine(stats, name, "max") <= ctx.limits.get(name)
-    if not ok.any():
-        return None
-    grids = [np.array([-(-group.view[a] // t) for t in s.sizes]) for a, s in enumerate(stats)]
-    cores = np.einsum("i,j,k,l->ijkl", *grids).astype(np.float64)
-    packets = combine(stats, "in_packets", "sum")
-    best = cores[ok].min()
-    near = ok & (cores <= max(best * 1.02, best + 1))
-    score = np.where(near, packets + 1e-9 * cores, np.inf)
-    idx = np.unravel_index(int(np.argmin(score)), score.shape)
-    return tuple(int(stats[a].sizes[i]) for a, i in enumerate(idx))
-
-
-def choose_tile(
-    graph: Graph, group: NeuronGroup, ctx: SplitContext, strategy: str
-) -> tuple[int, int, int, int] | None:
-    """The tile of ``group`` under ``strategy``; None when not even one neuron fits a core."""
-    tile = _optimized_tile(graph, group, ctx) if strategy == "optimized" else None
-    if tile is None:
-        tile = _sequential_tile(graph, group, ctx)
-    if tile is None:
-        return None
-    return (tile[0], tile[1], tile[2], tile[3])
+        whole = (1, g.view[1], g.view[2], g.view[3])
+        mem = group_resources(graph, g, whole, bits, sharing).syn_bits.total()
+        need = max(g.neurons / limits.neurons, mem / limits.syn_bits)
+        out[g.name] = need / readers[g.name]
+    return out
