@@ -13,7 +13,9 @@ import pytest
 import torch
 
 from sad_deploy.errors import ExportError, UnsupportedOpError
+from sad_deploy.executor import run as execute
 from sad_deploy.export import export_nir, import_nir
+from sad_deploy.hwprofile import load_profile
 from sad_deploy.interpret import interpret
 from sad_deploy.ir import (
     LIF,
@@ -30,6 +32,10 @@ from sad_deploy.ir import (
     examples,
     verify,
 )
+from sad_deploy.partition import partition
+from sad_deploy.passes import run_passes
+from sad_deploy.pipeline.inputs import calibrate
+from sad_deploy.quantize import quantization_report, quantize_graph
 
 
 def _spiking_graph() -> Graph:
@@ -188,6 +194,29 @@ def test_conv_snn_written_in_nir_imports_verifies_and_runs() -> None:
     want = _euler_lif(y, 4.0, 2.0, 0.5, 1.0)
     assert want.any()
     assert torch.equal(got, want)
+
+
+def test_conv_snn_written_in_nir_compiles_through_every_stage() -> None:
+    """The compile stages on a foreign network: passes, calibrate, partition, quantize, execute."""
+    graph = run_passes(import_nir(_nir_conv_snn(), steps=6, batch=2, input_kind="spike"))
+    x = (torch.rand(6, 2, 2, 6, 6, generator=torch.Generator().manual_seed(0)) < 0.5).float()
+    inputs = {"input": x}
+    calib = calibrate(graph, inputs)
+    assert set(calib.firing_rates) == {"lif1", "lif2"} and calib.firing_rates["lif1"] > 0
+    profile = load_profile("loihi2")
+    placement = partition(graph, profile, rates=dict(calib.firing_rates))
+    assert placement.cores_used >= 1 and not placement.host_groups
+    assert {"lif1", "lif2"} <= set(placement.node_group.values())
+    qgraph = quantize_graph(graph, profile, [inputs])
+    assert not qgraph.is_identity and {"conv", "lif1", "fc", "lif2"} <= set(qgraph.specs)
+    floats = execute(graph, inputs, placement=placement, profile=profile)
+    assert torch.equal(floats.outputs["output"], interpret(graph, inputs)["output"])
+    ints = execute(qgraph, inputs, placement=placement, profile=profile)
+    out = ints.outputs["output"]
+    assert out.shape == (6, 2, 3) and set(out.unique().tolist()) <= {0.0, 1.0}
+    assert ints.total.ac > 0 and ints.total.spikes > 0 and ints.total.neuron_updates_active > 0
+    report = quantization_report(qgraph, graph, inputs)
+    assert report.min_spike_agreement > 0.9  # the integer run is the float network's
 
 
 def test_fan_in_becomes_add_nodes() -> None:

@@ -13,7 +13,17 @@ import torch
 from sad_deploy.errors import ExportError
 from sad_deploy.export import ExportReport, export_onnx, to_onnx
 from sad_deploy.interpret import interpret
-from sad_deploy.ir import LIF, Graph, GraphBuilder, LIFMembrane, MeanT, TensorMeta, examples
+from sad_deploy.ir import (
+    LIF,
+    Graph,
+    GraphBuilder,
+    LIFMembrane,
+    MeanT,
+    TensorMeta,
+    TrajectoryCost,
+    TrajectorySelect,
+    examples,
+)
 
 
 def _feeds(graph: Graph, seed: int = 0) -> dict[str, np.ndarray]:
@@ -71,18 +81,74 @@ def test_conv_bn_lif_matches_interpreter_with_identical_spikes() -> None:
     _assert_match(graph, got, ref)
 
 
-def test_every_op_graph_cuts_only_the_host_ops_onnx_cannot_express() -> None:
+def test_every_op_graph_cuts_only_the_voxel_splat() -> None:
     graph = examples.every_op_graph()
     report, got, ref = _run_both(graph)
-    assert [c.name for c in report.cut] == ["splat", "cost"]
-    assert {c.op_type for c in report.cut} == {"BEVSplat", "TrajectoryCost"}
-    assert report.boundary_inputs == ["splat", "cost"]
-    assert {"outer", "volume", "occupancy", "divider", "drivable"} == set(report.boundary_outputs)
-    for name in report.boundary_outputs:  # the values a host needs to compute the cut ops
+    assert [(c.name, c.op_type) for c in report.cut] == [("splat", "BEVSplat")]
+    assert report.boundary_inputs == ["splat"]
+    assert set(report.boundary_outputs) == {"outer"}  # the lifted features the splat reads
+    for name in report.boundary_outputs:  # the values a host needs to compute the cut op
         np.testing.assert_allclose(
             got[name], _interpret(graph, _feeds(graph), [name])[f"%{name}"], rtol=1e-5, atol=1e-5
         )
     _assert_match(graph, got, ref)
+
+
+def _cost_graph(m: int = 64, t: int = 6) -> Graph:
+    """TrajectoryCost + TrajectorySelect straight from the inputs (a 40 x 40 grid of 1 m)."""
+    b = GraphBuilder()
+    ins = {
+        "trajs": (1, m, t, 2),
+        "volume": (1, t, 40, 40),
+        "divider": (1, 40, 40),
+        "drivable": (1, 40, 40),
+        "target": (1, 2),
+    }
+    names = {k: b.input(k, TensorMeta(s, "float32", "real")) for k, s in ins.items()}
+    occupancy = b.input("occupancy", TensorMeta((1, t, 40, 40), "bool", "real"))
+    bound = (-20.0, 20.0, 1.0)
+    op = TrajectoryCost(x_bound=bound, y_bound=bound)
+    order = [names["trajs"], names["volume"], occupancy, names["divider"], names["drivable"]]
+    cost = b.add("cost", op, [*order, names["target"]])
+    b.output("cost", cost)
+    b.output("best", b.add("best", TrajectorySelect(), [names["trajs"], cost]))
+    return b.build()
+
+
+def _cost_feeds(graph: Graph, target: tuple[float, float]) -> dict[str, np.ndarray]:
+    """Candidates that cross the map, divider lines, a drivable band and sparse occupancy."""
+    rng = np.random.default_rng(5)
+    m, t = graph.meta("trajs").shape[1:3]
+    heading = rng.uniform(-0.6, 0.6, (1, m, 1))
+    speed = rng.uniform(0.5, 6.0, (1, m, 1)) * np.arange(1, t + 1)
+    trajs = np.stack([np.sin(heading) * speed, np.cos(heading) * speed], -1)
+    trajs = (trajs + rng.standard_normal(trajs.shape) * 0.8).astype(np.float32)  # jerky: comfort
+    grid = rng.uniform(0, 1, (1, 40, 40)).astype(np.float32)
+    divider = np.where(np.arange(40)[None, None, :] % 7 == 0, 0.9, 0.2) * grid
+    return {
+        "trajs": trajs[None],
+        "volume": (rng.standard_normal((1, 1, t, 40, 40)) * 300).astype(np.float32),
+        "occupancy": (rng.uniform(0, 1, (1, 1, t, 40, 40)) < 0.08)[:, :],
+        "divider": divider.astype(np.float32)[None],
+        "drivable": (0.3 + grid * 0.5)[None],
+        "target": np.array([[target]], np.float32),
+    }
+
+
+@pytest.mark.parametrize("target", [(0.0, 0.0), (3.0, 12.0)])
+def test_trajectory_cost_lowers_to_onnx_with_the_models_plan(target: tuple[float, float]) -> None:
+    graph = _cost_graph()
+    model, report = to_onnx(graph)
+    assert report.cut == []
+    feeds = _cost_feeds(graph, target)
+    sess = ort.InferenceSession(model.SerializeToString(), providers=["CPUExecutionProvider"])
+    got = dict(zip(["cost", "best"], sess.run(["cost", "best"], feeds), strict=True))
+    ins = {k: torch.from_numpy(v[0]) for k, v in feeds.items()}
+    ref = interpret(graph, ins)
+    want = ref["cost"].numpy()
+    assert np.ptp(want) > 10  # the candidates' costs differ: the terms are exercised
+    np.testing.assert_allclose(got["cost"][0], want, rtol=1e-6, atol=1e-5)
+    np.testing.assert_array_equal(got["best"][0], ref["best"].numpy())
 
 
 def _lif_graph(op: LIF, with_v0: bool) -> Graph:

@@ -3,8 +3,12 @@
 Exported (``NIR_EXPORTERS``): Conv2d (all-ones depthwise convs as SumPool2d), Linear on
 (batch, features) as Affine/Linear, hard-reset LIF as LIF, Heaviside as Threshold, AvgPool2d,
 flattening Reshape as Flatten, Affine without offset as Scale, and same-shape Add as NIR
-fan-in (several edges into one node are summed). The discretisation, reset mode and firing
-rule are in ``nir_nodes`` and in the log and node metadata.
+fan-in (several edges into one node are summed); an Add read by another Add or by several
+nodes is a fan-in into a ``Scale(1)`` marked ``sad_deploy.op = Add``, so the sum keeps its
+association and is computed once (``import_nir`` turns it back into one Add). The
+discretisation, reset mode and firing rule are in ``nir_nodes`` and in the log and node
+metadata. Only one (batch, steps) can be exported (NIR has one clock): the one most exportable
+LIF nodes share (``spiking_timing``).
 
 Everything else (Mul, Concat, BatchNorm before ``fold_batchnorm``, MaxPool, time ops such as
 RepeatT/MeanT, host ops, LIF with v0 or soft reset, ...) is cut out: its output enters the NIR
@@ -15,6 +19,7 @@ named ``output:<value>``, and the log lists it with the reason. ``strict=True`` 
 
 from __future__ import annotations
 
+from collections import Counter
 from pathlib import Path
 
 import nir
@@ -25,12 +30,14 @@ from sad_deploy.export.nir_nodes import (
     FIRING_RULE,
     NIR_EXPORTERS,
     RESET_MODE,
+    SUM_KEY,
     FanIn,
     NirContext,
     sample_shape,
 )
 from sad_deploy.export.report import CutNode, ExportedNode, ExportLog
 from sad_deploy.ir.graph import Graph, Node
+from sad_deploy.ir.ops import LIF
 from sad_deploy.ir.tensor import TensorMeta
 from sad_deploy.ir.verify import verify
 
@@ -38,6 +45,27 @@ from sad_deploy.ir.verify import verify
 def nir_key(name: str) -> str:
     """A NIR node key for an IR value name ('/' separates HDF5 groups, so it becomes '|')."""
     return name.replace("/", "|")
+
+
+def spiking_timing(graph: Graph, dt: float = 1.0) -> tuple[int, int] | None:
+    """The (batch, steps) most exportable LIF nodes share (first seen wins a tie); None if none.
+
+    A NIR graph has one batch and one clock, so only one timing's nodes can be exported; the
+    stateful neurons' timing picks the spiking part (SAD's encoder runs 4 steps on 18 images,
+    its decoder 9 frames on 1 sample; its untimed convs and the planner's stateless
+    thresholds would otherwise claim the export).
+    """
+    ctx = NirContext(graph, dt)
+    votes: Counter[tuple[int, int]] = Counter()
+    for node in graph.nodes:
+        if not isinstance(node.op, LIF) or node.meta.ndim < 2:
+            continue
+        try:
+            NIR_EXPORTERS[LIF](ctx, node)
+        except ExportError:
+            continue
+        votes[(node.meta.shape[0], node.meta.steps)] += 1
+    return votes.most_common(1)[0][0] if votes else None
 
 
 class _NirBuilder:
@@ -52,7 +80,8 @@ class _NirBuilder:
         self.exported: list[ExportedNode] = []
         self.cut: list[CutNode] = []
         self.computed: set[str] = set()
-        self.timing: tuple[int, int] | None = None  # (batch, steps) of the exported part
+        # (batch, steps) of the exported part: NIR has one implicit batch and clock.
+        self.timing: tuple[int, int] | None = spiking_timing(graph, dt)
 
     def _input(self, value: str, meta: TensorMeta) -> list[str]:
         """The NIR sources of ``value``, creating an Input node for an outside value."""
@@ -114,7 +143,8 @@ class _NirBuilder:
             raise ExportError(f"NIR has no primitive for {node.op.type_name}")
         result = fn(self.ctx, node)
         self._check_timing(node)
-        if not isinstance(result, FanIn) and len(node.inputs) != 1:
+        is_sum = not isinstance(result, FanIn) and result.metadata.get(SUM_KEY) == "Add"
+        if not isinstance(result, FanIn) and not is_sum and len(node.inputs) != 1:
             raise ExportError(
                 f"NIR nodes have one input; {node.op.type_name} has {len(node.inputs)}"
             )

@@ -3,7 +3,8 @@
 Time and batch: NIR has neither, so the IR graph gets inputs of shape (batch, *NIR shape)
 and ``steps`` time steps (from the arguments, else the ``sad_deploy.*`` graph metadata that
 ``export_nir`` writes, else batch 1 and an error for steps). Fan-in: several edges into one
-node mean their sum, so the importer inserts ``Add`` nodes (in edge order) before the node.
+node mean their sum, so the importer inserts ``Add`` nodes (in edge order) before the node;
+a ``Scale(1)`` that ``export_nir`` marked as a materialised sum becomes that one ``Add`` again.
 
 Discretisation assumed for NIR LIF (continuous time, ``tau dv/dt = (v_leak - v) + r I``),
 forward Euler with step dt (the duration of one IR step in the graph's time unit):
@@ -30,6 +31,7 @@ import nir
 import numpy as np
 
 from sad_deploy.errors import GraphError, UnsupportedOpError
+from sad_deploy.export.nir_nodes import SUM_KEY
 from sad_deploy.ir.builder import GraphBuilder
 from sad_deploy.ir.graph import Graph
 from sad_deploy.ir.ops import LIF, Add, Affine, AvgPool2d, Conv2d, Heaviside, Linear, Reshape
@@ -248,16 +250,33 @@ def import_nir(
             name = re.sub(r"[^A-Za-z0-9_.:/\-\[\]]", "_", key)
             ctx.builder.output(str(out_key), _fan_in(ctx.builder, name, ins))
         else:
-            fn = NIR_IMPORTERS.get(type(node))
-            if fn is None:
-                supported = ", ".join(sorted(t.__name__ for t in NIR_IMPORTERS))
-                raise UnsupportedOpError(
-                    f"NIR node {key!r} of type {type(node).__name__} has no IR mapping "
-                    f"(supported: {supported}, plus Input/Output)"
-                )
-            name = _ir_name(key, node)
-            values[key] = fn(ctx, name, node, _fan_in(ctx.builder, name, ins))
+            values[key] = _import_node(ctx, key, node, ins)
     return ctx.builder.build()
+
+
+def _is_sum(node: Any, ins: list[str]) -> bool:
+    """``export_nir``'s materialised sum: a Scale(1) marked as an Add, fed by two edges."""
+    return (
+        isinstance(node, nir.Scale)
+        and _meta_str(node, SUM_KEY) == "Add"
+        and len(ins) == 2
+        and bool(np.all(np.asarray(node.scale) == 1.0))
+    )
+
+
+def _import_node(ctx: ImportContext, key: str, node: Any, ins: list[str]) -> str:
+    """One NIR compute node as IR nodes (its fan-in summed first); returns its IR value."""
+    name = _ir_name(key, node)
+    if _is_sum(node, ins):  # the Add itself, with its operands in their original order
+        return ctx.builder.add(name, Add(), ins, source=f"nir:{key} (fan-in sum)")
+    fn = NIR_IMPORTERS.get(type(node))
+    if fn is None:
+        supported = ", ".join(sorted(t.__name__ for t in NIR_IMPORTERS))
+        raise UnsupportedOpError(
+            f"NIR node {key!r} of type {type(node).__name__} has no IR mapping "
+            f"(supported: {supported}, plus Input/Output)"
+        )
+    return fn(ctx, name, node, _fan_in(ctx.builder, name, ins))
 
 
 def _ir_name(key: str, node: Any) -> str:

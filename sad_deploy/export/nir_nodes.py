@@ -184,10 +184,29 @@ def _affine(ctx: NirContext, node: Node) -> nir.NIRNode:
     return nir.Scale(scale=_full(node.meta, op.scale))
 
 
-def _add(ctx: NirContext, node: Node) -> FanIn:
+SUM_KEY = "sad_deploy.op"
+"""Metadata key marking a NIR ``Scale(1)`` as the materialised sum of its fan-in (value "Add")."""
+
+
+def _sum_must_be_a_node(graph: Graph, node: Node) -> bool:
+    """Whether flattening the Add into its readers' fan-in would change the arithmetic.
+
+    A NIR fan-in is one flat sum, so an Add read by another Add would be re-associated
+    ((a + b) + c becomes a + b + c in edge order, not bitwise the same), and an Add with
+    several readers would be recomputed by each of them.
+    """
+    readers = graph.consumers(node.name)
+    uses = len(readers) + len(graph.output_keys(node.name))
+    return uses > 1 or any(isinstance(r.op, Add) for r in readers)
+
+
+def _add(ctx: NirContext, node: Node) -> nir.NIRNode | FanIn:
     a, b = (ctx.meta(node, i) for i in range(2))
     if a.shape != b.shape or a.shape != node.meta.shape or node.inputs[0] == node.inputs[1]:
         raise ExportError("Add with broadcasting or of a value with itself: no NIR fan-in")
+    if _sum_must_be_a_node(ctx.graph, node):
+        # Scale(1) after the fan-in sum is exact (x * 1 == x) and keeps the sum one value.
+        return nir.Scale(scale=_full(node.meta, 1.0), metadata={SUM_KEY: "Add"})
     return FAN_IN
 
 

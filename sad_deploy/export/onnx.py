@@ -5,10 +5,11 @@ Every op is lowered through the table ``ONNX_EXPORTERS`` (op type -> exporter). 
 model uses standard ONNX ops only. Tensors carry the time axis first: an IR value with
 per-step shape S and T steps is the ONNX tensor (T, *S).
 
-Ops with no table entry (BEVSplat with its data-dependent voxel scatter, the ST-P3
-TrajectoryCost) cut the graph: the cut node's value becomes a model input named after the
-node, and the values it reads become model outputs named after those values, so a host
-computes the cut op between two runs (or feeds recorded values). The report lists each cut.
+Ops with no table entry (BEVSplat, with its data-dependent voxel scatter) cut the graph: the
+cut node's value becomes a model input named after the node, and the values it reads become
+model outputs named after those values, so a host computes the cut op between two runs (or
+feeds recorded values). The report lists each cut. The ST-P3 TrajectoryCost is lowered by
+``onnx_cost``.
 """
 
 from __future__ import annotations
@@ -20,16 +21,21 @@ import onnx
 from onnx import helper
 
 from sad_deploy.errors import ExportError
-from sad_deploy.export import onnx_layout, onnx_nn
+from sad_deploy.export import onnx_cost, onnx_layout, onnx_nn
 from sad_deploy.export.onnx_emit import ExportFn, OnnxEmitter, held_shape, value_info
 from sad_deploy.export.report import CutNode, ExportReport
 from sad_deploy.ir.graph import Graph, Node
 from sad_deploy.ir.ops_base import Op
+from sad_deploy.ir.ops_host import TrajectoryCost
 from sad_deploy.ir.tensor import TensorMeta
 from sad_deploy.ir.verify import verify
 
 #: Op type -> ONNX exporter; a type missing here is cut out of the exported model.
-ONNX_EXPORTERS: Mapping[type[Op], ExportFn] = {**onnx_nn.EXPORTERS, **onnx_layout.EXPORTERS}
+ONNX_EXPORTERS: Mapping[type[Op], ExportFn] = {
+    **onnx_nn.EXPORTERS,
+    **onnx_layout.EXPORTERS,
+    TrajectoryCost: onnx_cost.trajectory_cost,
+}
 
 #: Opsets the exporter emits (ReduceMean/Split/Squeeze take axes as inputs from 18 on).
 MIN_OPSET = 18

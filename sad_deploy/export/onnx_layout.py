@@ -1,7 +1,8 @@
 """ONNX exporters of layout ops, time-axis ops and the host ops ONNX can express.
 
 Held layout (T, *S): per-step axis ``a`` is ONNX axis ``a + 1``; the time ops work on axis 0.
-BEVSplat and TrajectoryCost have no entry: the exporter cuts the graph around them.
+BEVSplat has no entry (the exporter cuts the graph around it); TrajectoryCost is in
+``onnx_cost``.
 """
 
 from __future__ import annotations

@@ -17,6 +17,7 @@ from collections.abc import Mapping
 
 import numpy as np
 
+from sad_deploy.errors import ExportError
 from sad_deploy.export.onnx_emit import ExportFn, OnnxEmitter, onnx_dtype
 from sad_deploy.ir.graph import Node
 from sad_deploy.ir.ops import (
@@ -43,7 +44,7 @@ from sad_deploy.ir.ops import (
     Upsample,
 )
 from sad_deploy.ir.ops_base import Op
-from sad_deploy.ir.tensor import TensorMeta
+from sad_deploy.ir.tensor import TensorMeta, to_numpy
 
 Ins = tuple[str, ...]
 Metas = tuple[TensorMeta, ...]
@@ -150,9 +151,19 @@ def _operands(em: OnnxEmitter, node: Node, ins: Ins, metas: Metas) -> list[str]:
     return out
 
 
-def _binary(onnx_op: str) -> ExportFn:
+def _binary(onnx_op: str, on_bool: str | None = None) -> ExportFn:
+    """Elementwise ``onnx_op``; on bool results ``on_bool`` (ONNX arithmetic has no bool).
+
+    torch's maximum/add of bools is logical or and mul is logical and.
+    """
+
     def export(em: OnnxEmitter, node: Node, ins: Ins, metas: Metas) -> str:
-        return em.emit(onnx_op, _operands(em, node, ins, metas))
+        op_type = onnx_op
+        if node.meta.dtype == "bool":
+            if on_bool is None:
+                raise ExportError(f"{node.op.type_name} of bool tensors has no ONNX lowering")
+            op_type = on_bool
+        return em.emit(op_type, _operands(em, node, ins, metas))
 
     return export
 
@@ -191,19 +202,40 @@ def _cast(em: OnnxEmitter, node: Node, ins: Ins, metas: Metas) -> str:
     return em.emit("Cast", [ins[0]], to=onnx_dtype(node.op.dtype))
 
 
+def _bn_terms(em: OnnxEmitter, op: BatchNorm, c: int) -> tuple[np.ndarray, np.ndarray]:
+    """torch's per-channel (alpha, beta): alpha = w / sqrt(var + eps), beta = fma(-mean, alpha, b).
+
+    float32 throughout, as ``batch_norm_cpu_collect_linear_and_constant_terms`` computes them.
+    """
+    var = to_numpy(em.graph.param(op.running_var)).astype(np.float32)
+    mean = to_numpy(em.graph.param(op.running_mean)).astype(np.float32)
+    inv = np.float32(1.0) / np.sqrt(var + np.float32(op.eps))
+    alpha = inv if op.weight is None else inv * to_numpy(em.graph.param(op.weight))
+    bias = np.zeros(c, np.float64) if op.bias is None else to_numpy(em.graph.param(op.bias))
+    beta = bias.astype(np.float64) - mean.astype(np.float64) * alpha.astype(np.float64)
+    return alpha.astype(np.float32), beta.astype(np.float32)
+
+
 def _batchnorm(em: OnnxEmitter, node: Node, ins: Ins, metas: Metas) -> str:
+    """y = fma(x, alpha, beta), computed in float64 and rounded once to float32.
+
+    torch's CPU kernel evaluates eval-mode batch norm as one fused multiply-add per element
+    (on FMA-capable CPUs). ONNX BatchNormalization rounds differently, and one flipped spike
+    downstream is enough to decorrelate SAD's decoder, so the lowering reproduces the fma: the
+    float32 product is exact in float64, leaving a single rounding to float32 (a double
+    rounding of the sum differs only on exact float32 midpoints).
+    """
     op, x = node.op, metas[0]
     assert isinstance(op, BatchNorm)
-    c = x.shape[1]
-    scale = em.param(op.weight) if op.weight else em.const(np.ones(c, x.dtype), "ones")
-    shift = em.param(op.bias) if op.bias else em.const(np.zeros(c, x.dtype), "zeros")
-    stats = [em.param(op.running_mean), em.param(op.running_var)]
-    return em.per_step(
-        ins[0],
-        x,
-        node.meta,
-        lambda h: em.emit("BatchNormalization", [h, scale, shift, *stats], epsilon=op.eps),
-    )
+    if x.dtype != "float32":
+        raise ExportError(f"BatchNorm on {x.dtype} has no exact lowering; cast to float32 first")
+    alpha, beta = _bn_terms(em, op, x.shape[1])
+    bcast = (x.shape[1], *([1] * (x.ndim - 2)))
+    scale = em.const(alpha.astype(np.float64).reshape(bcast), "bn_alpha")
+    shift = em.const(beta.astype(np.float64).reshape(bcast), "bn_beta")
+    wide = em.emit("Cast", [ins[0]], to=onnx_dtype("float64"))
+    y = em.emit("Add", [em.emit("Mul", [wide, scale]), shift])
+    return em.emit("Cast", [y], to=onnx_dtype("float32"))
 
 
 def _avgpool(em: OnnxEmitter, node: Node, ins: Ins, metas: Metas) -> str:
@@ -288,11 +320,11 @@ EXPORTERS: Mapping[type[Op], ExportFn] = {
     LIF: _lif,
     LIFMembrane: _lif_membrane,
     Heaviside: _heaviside,
-    Add: _binary("Add"),
+    Add: _binary("Add", "Or"),
     Sub: _binary("Sub"),
-    Mul: _binary("Mul"),
+    Mul: _binary("Mul", "And"),
     Div: _binary("Div"),
-    Maximum: _binary("Max"),
+    Maximum: _binary("Max", "Or"),
     Blend: _blend,
     Affine: _affine,
     Clamp: _clamp,

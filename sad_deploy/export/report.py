@@ -25,6 +25,21 @@ class CutNode(BaseModel):
         return cls(name=node.name, op_type=node.op.type_name, source=node.source, reason=reason)
 
 
+def cut_summary(cut: list[CutNode], names: int = 3) -> str:
+    """The cut nodes, one line per op type: count, first names and the first reason."""
+    if not cut:
+        return "left out: nothing"
+    by_type: dict[str, list[CutNode]] = {}
+    for c in cut:
+        by_type.setdefault(c.op_type, []).append(c)
+    lines = [f"left out {len(cut)} IR nodes:"]
+    for op_type, nodes in by_type.items():
+        shown = ", ".join(c.name for c in nodes[:names])
+        more = f", +{len(nodes) - names} more" if len(nodes) > names else ""
+        lines.append(f"  {op_type} x{len(nodes)}: {shown}{more} ({nodes[0].reason})")
+    return "\n".join(lines)
+
+
 class ExportReport(BaseModel):
     """Result of ``export_onnx``: where the model went and which nodes were cut out of it.
 
@@ -47,6 +62,17 @@ class ExportReport(BaseModel):
     dropped_inputs: list[str]
     cut: list[CutNode]
     time_layout: str = "(steps, *per_step_shape)"
+
+    def summary(self) -> str:
+        """What was written and which IR nodes were left out (a host computes those)."""
+        lines = [f"wrote {self.path}: {self.onnx_nodes} ONNX nodes (opset {self.opset})"]
+        lines.append(cut_summary(self.cut))
+        if self.cut:
+            lines.append(
+                f"  their values are model inputs {self.boundary_inputs}; the values they read "
+                f"are extra outputs ({len(self.boundary_outputs)})"
+            )
+        return "\n".join(lines)
 
 
 class ExportedNode(BaseModel):
@@ -78,6 +104,16 @@ class ExportLog(BaseModel):
     cut: list[CutNode]
     inputs: list[str]
     outputs: list[str]
+
+    def summary(self) -> str:
+        """What was written, the timing and which IR nodes were left out."""
+        return "\n".join(
+            [
+                f"wrote {self.path}: {len(self.exported)} IR nodes exported "
+                f"(batch {self.batch}, {self.steps} steps, dt={self.dt})",
+                cut_summary(self.cut),
+            ]
+        )
 
     def text(self) -> str:
         """A human-readable summary: one line per exported and per cut node."""
