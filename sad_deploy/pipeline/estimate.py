@@ -104,6 +104,8 @@ def estimate_plan(
             latency_s=lat_s,
             chips_used=placement.chips_used,
             cores_used=placement.cores_used,
+            # One barrier ends each global step on a barrier-synchronised chip.
+            barriers=run.counts.n_steps if profile.timestep.mode == "barrier" else 0,
             fallback=fallback,
             unknown="exclude",
         )

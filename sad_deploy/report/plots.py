@@ -37,9 +37,10 @@ def _png(fig: Figure) -> bytes:
 
 def energy_figure(report: CompileReport, outputs: Outputs | None = None) -> bytes | None:
     """The four accountings side by side (log scale) and the profile's breakdown."""
-    rows = [(a.title, a.total_mj) for a in report.energy.accountings if a.total_mj is not None]
-    if not rows:
+    shown = [a for a in report.energy.accountings if a.total_mj is not None]
+    if not shown:
         return None
+    rows = [(a.title, a.total_mj) for a in shown]
     fig, (ax, bx) = plt.subplots(1, 2, figsize=(11, 3.2), width_ratios=(3, 2))
     names, totals = zip(*rows, strict=True)
     ax.barh(range(len(rows)), totals, color="#4878a8")
@@ -47,14 +48,15 @@ def energy_figure(report: CompileReport, outputs: Outputs | None = None) -> byte
     ax.set_xscale("log")
     ax.set_xlabel("energy per plan [mJ]")
     ax.invert_yaxis()
-    for i, v in enumerate(totals):
-        ax.text(v, i, f" {v:.4g}", va="center", fontsize=8)
+    for i, (a, v) in enumerate(zip(shown, totals, strict=True)):
+        ax.text(v, i, f" {'>= ' if a.lower_bound else ''}{v:.4g}", va="center", fontsize=8)
     prof = report.accounting("profile")
     if prof.total_mj is not None and prof.terms_mj:
         terms = list(prof.terms_mj.items())
         bx.bar([t for t, _ in terms], [v for _, v in terms], color="#d08030")
         bx.set_ylabel("mJ per plan")
-        bx.set_title(f"profile {report.profile.name}: breakdown", fontsize=9)
+        bound = " (lower bound: see excluded terms)" if prof.lower_bound else ""
+        bx.set_title(f"profile {report.profile.name}: breakdown{bound}", fontsize=9)
     else:
         bx.axis("off")
         bx.text(0.5, 0.5, f"profile energy: {prof.status}", ha="center", wrap=True)
