@@ -11,7 +11,8 @@ Each measurement runs in its own child process (2 torch threads) so peak RSS is 
   synaptic events (ACs) per second of the whole run, and of the dense backend for reference.
 
 Goals: dense time <= 1.2x and peak memory <= 1.5x torch's; event >= 1e8 events/s on 2 cores.
-Run: ``.venv/bin/python bench/executor.py [--config official] [--skip-official]``; ends with
+Run: ``.venv/bin/python bench/executor.py [--config official] [--skip-official] [--quick]``
+(``--quick``: the dense comparison on ``tiny``, for iterating); ends with
 one ``RESULT`` line. The machine is shared: numbers are what this run measured.
 """
 
@@ -173,7 +174,12 @@ def main() -> None:
     parser.add_argument("--config", default="official")
     parser.add_argument("--event-config", default="tiny")
     parser.add_argument("--skip-official", action="store_true", help="event throughput only")
+    parser.add_argument(
+        "--quick", action="store_true", help="dense vs torch on tiny (to iterate; not the goal)"
+    )
     args = parser.parse_args()
+    if args.quick:
+        args.config = "tiny"
     torch.set_num_threads(2)
     if args.child:
         print(json.dumps(CHILDREN[args.child](args.config)))

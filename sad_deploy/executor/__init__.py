@@ -6,8 +6,8 @@ state=None) -> RunResult`` with ``.outputs`` (the interpreter's keys and layout)
 ``.per_core_steps`` (for ``latency``), ``.host_flops``, ``.recorded`` and ``.state`` (final
 membranes). Modules: ``run`` (driver), ``nodes`` (handlers by op type), ``counting``
 (definitions of every count), ``event`` (event-driven synapse kernels), ``state`` (explicit
-LIF state), ``schedule`` (global time steps), ``sites`` and ``routing`` (placement: cores,
-packets, hops).
+LIF state), ``schedule`` (global time steps), ``sites``, ``placed``, ``routing``, ``tiles`` and
+``split`` (placement: per-core sums, packets and hops, vectorised over tile grids and steps).
 """
 
 from sad_deploy.executor.nodes import BACKENDS, Backend

@@ -118,11 +118,6 @@ def synapse_table(graph: Graph, node: Node, params: Mapping[str, torch.Tensor]) 
     return SynapseTable(fanout, fan_in, node.meta.numel)
 
 
-def synapse_counts(table: SynapseTable, x_t: torch.Tensor, spike_input: bool) -> OpCounts:
-    """Counts of one step of a synapse op on input ``x_t`` (one step, batch included)."""
-    return synapse_step_counts(table, x_t.unsqueeze(0), spike_input)[0]
-
-
 def synapse_step_counts(table: SynapseTable, x: torch.Tensor, spike_input: bool) -> list[OpCounts]:
     """Counts of every step of a synapse op on held input x (T, ...).
 
@@ -145,27 +140,20 @@ def synapse_step_counts(table: SynapseTable, x: torch.Tensor, spike_input: bool)
     return out
 
 
-def events_per_output(
-    op: Op, params: Mapping[str, torch.Tensor], x_t: torch.Tensor
-) -> torch.Tensor:
-    """(input != 0, synapse) pairs reaching each output element of one step (float64)."""
-    nz = (x_t != 0).to(torch.float64)
+def events_per_output(op: Op, params: Mapping[str, torch.Tensor], x: torch.Tensor) -> torch.Tensor:
+    """(input != 0, synapse) pairs reaching each output element, every step of held x (T, ...).
+
+    One conv (or matmul) of the binarised input with the binarised weights, in float32:
+    every count is at most the fan-in (< 2**24), so the sums are exact in any order.
+    """
+    nz = (x != 0).to(torch.float32)
     if isinstance(op, Conv2d):
-        mask = (params[op.weight] != 0).to(torch.float64)
-        return F.conv2d(nz, mask, None, op.stride, op.padding, op.dilation, op.groups)
+        mask = (params[op.weight] != 0).to(torch.float32)
+        out = F.conv2d(nz.flatten(0, 1), mask, None, op.stride, op.padding, op.dilation,
+                       op.groups)  # fmt: skip
+        return out.reshape(*x.shape[:2], *out.shape[1:])
     assert isinstance(op, Linear)
-    return F.linear(nz, (params[op.weight] != 0).to(torch.float64))
-
-
-def neuron_counts(x_t: torch.Tensor, s_t: torch.Tensor) -> OpCounts:
-    """Counts of one step of a neuron op: input ``x_t`` and emitted spikes ``s_t``."""
-    fired = s_t != 0
-    active = int(((x_t != 0) | fired).sum())
-    return OpCounts(
-        neuron_updates_active=active,
-        neuron_updates_inactive=s_t.numel() - active,
-        spikes=int(fired.sum()),
-    )
+    return F.linear(nz, (params[op.weight] != 0).to(torch.float32))
 
 
 # ---- host FLOPs per op type --------------------------------------------------------------------

@@ -21,6 +21,7 @@ equal to the dense backend's.
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import torch
@@ -30,11 +31,11 @@ from sad_deploy.ir import Conv2d, Linear
 
 @dataclass(frozen=True, slots=True)
 class EventResult:
-    """One step of an event-driven synapse op."""
+    """Every step of an event-driven synapse op (steps stacked along the batch axis)."""
 
     out: torch.Tensor
-    events: int
-    """Synaptic events: (spike, reached synapse with a non-zero weight) pairs."""
+    events: list[int]
+    """Synaptic events of each step: (spike, reached synapse with a non-zero weight) pairs."""
     per_output: torch.Tensor | None
     """Events reaching each output element (float64, output shape), when asked for."""
 
@@ -63,22 +64,20 @@ def _tap_weights(weight: torch.Tensor, groups: int) -> torch.Tensor:
     return w.permute(3, 4, 0, 2, 1).reshape(kh, kw, groups * c_g, o_ch // groups).contiguous()
 
 
-def _tap_events(nnz: torch.Tensor, c: torch.Tensor, ok: torch.Tensor) -> int:
-    """Synapses the delivered events of one tap reach: sum of nnz[c] over delivered events."""
-    if bool((nnz == nnz[0]).all()):
-        return int(nnz[0]) * int(ok.sum())
-    return int((nnz.index_select(0, c) * ok).sum())
-
-
 def conv2d_events(
     op: Conv2d,
     weight: torch.Tensor,
     bias: torch.Tensor | None,
-    x_t: torch.Tensor,
+    x: torch.Tensor,
     want_per_output: bool = False,
+    steps: int = 1,
 ) -> EventResult:
-    """One step of a conv on spikes x_t (N, C, H, W): scatter weight slices per event."""
-    n_b, _, h_in, w_in = x_t.shape
+    """A conv on spikes x (steps * N, C, H, W), every step at once: weight slices per event.
+
+    Events of all steps are scattered together (the steps are independent images of one
+    batch); the events each spike delivers are summed per step from its own taps.
+    """
+    n_b, _, h_in, w_in = x.shape
     o_ch, c_g, kh, kw = weight.shape
     groups = op.groups
     ho = (h_in + 2 * op.padding[0] - op.dilation[0] * (kh - 1) - 1) // op.stride[0] + 1
@@ -89,14 +88,14 @@ def conv2d_events(
     rows_out = n_b * ho * wo * groups
     # One spare row takes the events a tap does not deliver (outside the output or between
     # strides), so every tap scatters the whole event list without compaction.
-    acc = torch.zeros(rows_out + 1, o_ch // groups, dtype=x_t.dtype)
+    acc = torch.zeros(rows_out + 1, o_ch // groups, dtype=x.dtype)
     per = torch.zeros_like(acc, dtype=torch.float64) if want_per_output else None
-    n, c, h, w = x_t.nonzero().unbind(1)
+    n, c, h, w = x.nonzero().unbind(1)
     base = n * (ho * wo * groups) + torch.div(c, c_g, rounding_mode="floor")
     rh = _tap_rows(h_in, ho, kh, op.padding[0], op.stride[0], op.dilation[0], wo * groups)
     rw = _tap_rows(w_in, wo, kw, op.padding[1], op.stride[1], op.dilation[1], groups)
     by_w = [rw[v].index_select(0, w) for v in range(kw)]
-    events = 0
+    reached = torch.zeros(len(c), dtype=torch.int64)
     for u in range(kh):
         at_h = base + rh[u].index_select(0, h)
         for v in range(kw):
@@ -104,7 +103,7 @@ def conv2d_events(
             ok = rows >= 0  # an invalid tap on either axis makes the row hugely negative
             rows = torch.where(ok, rows, rows_out)
             acc.index_put_((rows,), wt[u, v].index_select(0, c), accumulate=True)
-            events += _tap_events(nnz[u, v], c, ok)
+            reached += nnz[u, v].index_select(0, c) * ok
             if per is not None and mask is not None:
                 per.index_put_((rows,), mask[u, v].index_select(0, c), accumulate=True)
     out = acc[:rows_out].reshape(n_b, ho, wo, o_ch).permute(0, 3, 1, 2)
@@ -113,42 +112,77 @@ def conv2d_events(
     per_out = None
     if per is not None:
         per_out = per[:rows_out].reshape(n_b, ho, wo, o_ch).permute(0, 3, 1, 2)
-    return EventResult(out.contiguous(), events, per_out)
+    step = torch.div(n, n_b // steps, rounding_mode="floor")
+    events = torch.zeros(steps, dtype=torch.int64).index_add_(0, step, reached)
+    return EventResult(out.contiguous(), events.tolist(), per_out)
 
 
 def linear_events(
     weight: torch.Tensor,
     bias: torch.Tensor | None,
-    x_t: torch.Tensor,
+    x: torch.Tensor,
     want_per_output: bool = False,
+    steps: int = 1,
 ) -> EventResult:
-    """One step of a linear layer on spikes x_t (..., F): scatter weight column f per event."""
-    lead, f_in = x_t.shape[:-1], x_t.shape[-1]
+    """A linear layer on spikes x (steps, ..., F): scatter weight column f per event."""
+    lead, f_in = x.shape[:-1], x.shape[-1]
     o_f = weight.shape[0]
-    flat = x_t.reshape(-1, f_in)
+    flat = x.reshape(-1, f_in)
     rows, f = flat.nonzero().unbind(1)
     wt = weight.t().contiguous()
-    acc = torch.zeros(flat.shape[0], o_f, dtype=x_t.dtype)
+    acc = torch.zeros(flat.shape[0], o_f, dtype=x.dtype)
     acc.index_put_((rows,), wt.index_select(0, f), accumulate=True)
     nnz = (wt != 0).sum(dim=1)
-    events = int(nnz[f].sum())
+    step = torch.div(rows, flat.shape[0] // steps, rounding_mode="floor")
+    events = torch.zeros(steps, dtype=torch.int64).index_add_(0, step, nnz.index_select(0, f))
     per = None
     if want_per_output:
         per = torch.zeros(flat.shape[0], o_f, dtype=torch.float64)
         per.index_put_((rows,), (wt.index_select(0, f) != 0).to(torch.float64), accumulate=True)
         per = per.reshape(*lead, o_f)
     out = acc if bias is None else acc + bias
-    return EventResult(out.reshape(*lead, o_f), events, per)
+    return EventResult(out.reshape(*lead, o_f), events.tolist(), per)
+
+
+_POOL: list[ThreadPoolExecutor] = []
+
+
+def _pool() -> ThreadPoolExecutor:
+    if not _POOL:
+        _POOL.append(ThreadPoolExecutor(max_workers=max(torch.get_num_threads(), 1)))
+    return _POOL[0]
+
+
+def _conv_steps(
+    op: Conv2d, weight: torch.Tensor, bias: torch.Tensor | None, x: torch.Tensor, per: bool
+) -> EventResult:
+    res = conv2d_events(op, weight, bias, x.flatten(0, 1), per, x.shape[0])
+    per_out = None if res.per_output is None else res.per_output.unflatten(0, x.shape[:2])
+    return EventResult(res.out.unflatten(0, x.shape[:2]), res.events, per_out)
 
 
 def synapse_events(
     op: Conv2d | Linear,
     weight: torch.Tensor,
     bias: torch.Tensor | None,
-    x_t: torch.Tensor,
+    x: torch.Tensor,
     want_per_output: bool = False,
 ) -> EventResult:
-    """Dispatch one step of an event-driven synapse op by type."""
-    if isinstance(op, Conv2d):
-        return conv2d_events(op, weight, bias, x_t, want_per_output)
-    return linear_events(weight, bias, x_t, want_per_output)
+    """Every step of an event-driven synapse op on held spikes x (T, ...), out (T, ...).
+
+    A scatter runs on one core, so the steps of a conv are split among torch's threads
+    (disjoint outputs; the events of each step are still processed together).
+    """
+    if isinstance(op, Linear):
+        return linear_events(weight, bias, x, want_per_output, x.shape[0])
+    workers = min(torch.get_num_threads(), x.shape[0])
+    if workers < 2:
+        return _conv_steps(op, weight, bias, x, want_per_output)
+    parts = list(_pool().map(lambda p: _conv_steps(op, weight, bias, p, want_per_output),
+                             torch.tensor_split(x, workers)))  # fmt: skip
+    per = [p.per_output for p in parts]
+    return EventResult(
+        torch.cat([p.out for p in parts]),
+        [e for p in parts for e in p.events],
+        None if per[0] is None else torch.cat([q for q in per if q is not None]),
+    )

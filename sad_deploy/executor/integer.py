@@ -14,10 +14,13 @@ from collections.abc import Mapping
 
 import torch
 
-from sad_deploy.counts import OpCounts
-from sad_deploy.executor.event import synapse_events
-from sad_deploy.executor.nodes import Context, Inputs, dense_synapse_counts, neuron_counts_of
-from sad_deploy.executor.sites import split_counts
+from sad_deploy.executor.nodes import (
+    Context,
+    Inputs,
+    dense_synapse_counts,
+    event_synapse,
+    neuron_counts_of,
+)
 from sad_deploy.executor.state import neuron_key
 from sad_deploy.ir import Add, Affine, Cast, Conv2d, Linear, Node, Sub
 from sad_deploy.kernels import KERNELS, TORCH_DTYPES
@@ -84,16 +87,7 @@ def _accumulate(ctx: Context, node: Node, spec: SynapseSpec, x: torch.Tensor) ->
     assert isinstance(op, Conv2d | Linear)
     w = ctx.params[spec.weight].long()
     if ctx.backend == "event" and spec.input_kind == "spike":
-        cores, core = ctx.sites.element_cores(node.name), ctx.sites.core(node.name)
-        acc = torch.empty((x.shape[0], *node.meta.shape), dtype=torch.int64)
-        for t in range(x.shape[0]):
-            res = synapse_events(op, w, None, x[t], want_per_output=cores is not None)
-            acc[t] = res.out
-            if res.per_output is None:
-                ctx.add(node, core, t, OpCounts(ac=res.events))
-            else:
-                ctx.add_split(node, t, split_counts(cores, core, ac=res.per_output))
-        return acc
+        return event_synapse(ctx, node, w, None, x, torch.int64)
     dense_synapse_counts(ctx, node, x, spec.input_kind == "spike")
     if isinstance(op, Conv2d):
         t, n = x.shape[:2]

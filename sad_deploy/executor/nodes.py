@@ -13,6 +13,7 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Literal
 
+import numpy as np
 import torch
 
 from sad_deploy.counts import CoreId, CountAccumulator, OpCounts
@@ -24,7 +25,8 @@ from sad_deploy.executor.counting import (
     synapse_table,
 )
 from sad_deploy.executor.event import synapse_events
-from sad_deploy.executor.sites import Sites, split_counts
+from sad_deploy.executor.sites import Sites
+from sad_deploy.executor.split import ConvTileEvents, Splitter
 from sad_deploy.executor.state import (
     NeuronKey,
     NeuronState,
@@ -58,6 +60,7 @@ class Context:
     state_out: dict[str, torch.Tensor] = field(default_factory=dict)
     membranes: dict[NeuronKey, torch.Tensor] = field(default_factory=dict)
     tables: dict[str, SynapseTable] = field(default_factory=dict)
+    conv_tiles: dict[str, ConvTileEvents] = field(default_factory=dict)
 
     overwritable: set[str] = field(default_factory=set)
     """Values a single reader may overwrite: temporaries (not inputs, outputs or recorded)
@@ -83,11 +86,6 @@ class Context:
         """Add counts of local step t of ``node`` on ``core``."""
         self.acc.add(node.name, core, self.starts[node.name] + t, counts)
 
-    def add_split(self, node: Node, t: int, split: Mapping[CoreId, Mapping[str, int]]) -> None:
-        """Add per-core field sums of local step t."""
-        for core, fields in split.items():
-            self.add(node, core, t, OpCounts(**fields))
-
 
 Handler = Callable[[Context, Node, Inputs], torch.Tensor]
 
@@ -99,39 +97,71 @@ def _table(ctx: Context, node: Node) -> SynapseTable:
     return table
 
 
+def event_synapse(
+    ctx: Context, node: Node, weight: torch.Tensor, bias: torch.Tensor | None, x: torch.Tensor,
+    dtype: torch.dtype,
+) -> torch.Tensor:  # fmt: skip
+    """Every step of a synapse op on spikes x, event by event; ACs counted from the events."""
+    op = node.op
+    assert isinstance(op, Conv2d | Linear)
+    split, core = ctx.sites.splitter(node.name), ctx.sites.core(node.name)
+    res = synapse_events(op, weight, bias, x, want_per_output=split is not None)
+    if split is None:
+        for t, events in enumerate(res.events):
+            ctx.add(node, core, t, OpCounts(ac=events))
+    else:
+        assert res.per_output is not None
+        ac = split.sums(res.per_output, max_value=_fan_in(ctx, node))
+        split.add(ctx.acc, node.name, ctx.starts[node.name], x.shape[0], ac=ac)
+    return res.out if res.out.dtype == dtype else res.out.to(dtype)
+
+
 def _event_synapse(ctx: Context, node: Node, x: torch.Tensor) -> torch.Tensor:
     op = node.op
     assert isinstance(op, Conv2d | Linear)
     weight, bias = ctx.params[op.weight], optional(ctx.params, op.bias)
-    cores, core = ctx.sites.element_cores(node.name), ctx.sites.core(node.name)
-    out = torch.empty((x.shape[0], *node.meta.shape), dtype=x.dtype)
-    for t in range(x.shape[0]):
-        res = synapse_events(op, weight, bias, x[t], want_per_output=cores is not None)
-        out[t] = res.out
-        if cores is None:
-            ctx.add(node, core, t, OpCounts(ac=res.events))
-        else:
-            assert res.per_output is not None
-            ctx.add_split(node, t, split_counts(cores, core, ac=res.per_output))
-    return out
+    return event_synapse(ctx, node, weight, bias, x, x.dtype)
+
+
+def _split_events(ctx: Context, node: Node, x: torch.Tensor, split: Splitter) -> np.ndarray:
+    """(T, cores) synaptic events (or effective MACs) of a placed synapse node."""
+    op = node.op
+    if not isinstance(op, Conv2d):
+        return split.sums(events_per_output(op, ctx.params, x), max_value=_fan_in(ctx, node))
+    counter = ctx.conv_tiles.get(node.name)
+    if counter is None:
+        in_shape = ctx.graph.meta(node.inputs[0]).shape
+        counter = ConvTileEvents(op, ctx.params[op.weight], in_shape, split)
+        ctx.conv_tiles[node.name] = counter
+    tiles = counter.tiles(x)
+    if split.missing:  # outputs no tile holds count on tile 0: all events less the held ones
+        total = [c.ac for c in synapse_step_counts(_table(ctx, node), x, True)]
+        tiles[:, 0] += torch.tensor(total, dtype=torch.float64) - tiles.sum(1)
+    return split.to_cores(tiles)
 
 
 def dense_synapse_counts(ctx: Context, node: Node, x: torch.Tensor, spike: bool) -> None:
     """Counts of a synapse op derived from its input tensor (the dense backend's way)."""
-    table = _table(ctx, node)
-    cores, core = ctx.sites.element_cores(node.name), ctx.sites.core(node.name)
-    if cores is None:
-        for t, counts in enumerate(synapse_step_counts(table, x, spike)):
+    split, core = ctx.sites.splitter(node.name), ctx.sites.core(node.name)
+    if split is None:
+        for t, counts in enumerate(synapse_step_counts(_table(ctx, node), x, spike)):
             ctx.add(node, core, t, counts)
         return
-    for t in range(x.shape[0]):
-        ev = events_per_output(node.op, ctx.params, x[t])
-        if spike:
-            ctx.add_split(node, t, split_counts(cores, core, ac=ev))
-        else:
-            dense = torch.full_like(ev, float(table.fan_in))
-            split = split_counts(cores, core, mac_dense=dense, mac_effective=ev)
-            ctx.add_split(node, t, split)
+    steps, start = x.shape[0], ctx.starts[node.name]
+    ev = _split_events(ctx, node, x, split)
+    if spike:
+        split.add(ctx.acc, node.name, start, steps, ac=ev)
+    else:
+        fan_in = _fan_in(ctx, node)
+        dense = np.broadcast_to(split.sizes * fan_in, ev.shape)
+        split.add(ctx.acc, node.name, start, steps, mac_dense=dense, mac_effective=ev)
+
+
+def _fan_in(ctx: Context, node: Node) -> int:
+    op = node.op
+    assert isinstance(op, Conv2d | Linear)
+    shape = ctx.params[op.weight].shape
+    return int(np.prod(shape[1:]))
 
 
 def _synapse(ctx: Context, node: Node, ins: Inputs) -> torch.Tensor:
@@ -146,49 +176,72 @@ def _synapse(ctx: Context, node: Node, ins: Inputs) -> torch.Tensor:
 
 def neuron_counts_of(ctx: Context, node: Node, x: torch.Tensor, s: torch.Tensor) -> None:
     """Counts of every step of a neuron node from its input ``x`` and spikes ``s``."""
-    for t in range(s.shape[0]):
-        _step_counts(ctx, node, t, x[t], s[t] != 0)
+    fired = s != 0
+    step_counts(ctx, node, (x != 0) | fired, fired)
 
 
-def _step_counts(ctx: Context, node: Node, t: int, x_t: torch.Tensor, fired: torch.Tensor) -> None:
-    """Updates and spikes of one step per core, plus the packets the spikes send.
+def step_counts(ctx: Context, node: Node, active: torch.Tensor, fired: torch.Tensor) -> None:
+    """Updates and spikes of every step per core, plus the packets the spikes send.
 
-    ``x_t`` is the step's input (or its non-zero mask), ``fired`` the neurons that spiked.
+    ``active`` (T, ...) marks neurons with a non-zero input or a spike, ``fired`` the spikes.
     """
-    cores, core = ctx.sites.element_cores(node.name), ctx.sites.core(node.name)
-    active = (x_t != 0) | fired
-    if cores is None:
-        n_active = int(active.sum())
-        inactive = active.numel() - n_active
-        counts = OpCounts(
-            neuron_updates_active=n_active, neuron_updates_inactive=inactive,
-            spikes=int(fired.sum()),
-        )  # fmt: skip
-        ctx.add(node, core, t, counts)
+    split, core = ctx.sites.splitter(node.name), ctx.sites.core(node.name)
+    steps, start = fired.shape[0], ctx.starts[node.name]
+    if split is None:
+        n_active = active.reshape(steps, -1).sum(1).tolist()
+        n_fired = fired.reshape(steps, -1).sum(1).tolist()
+        per_step = active[0].numel()
+        for t in range(steps):
+            counts = OpCounts(
+                neuron_updates_active=n_active[t], neuron_updates_inactive=per_step - n_active[t],
+                spikes=n_fired[t],
+            )  # fmt: skip
+            ctx.add(node, core, t, counts)
     else:
-        split = split_counts(
-            cores, core, neuron_updates_active=active, neuron_updates_inactive=~active,
-            spikes=fired,
-        )  # fmt: skip
-        ctx.add_split(node, t, split)
-    for c, routed in ctx.sites.route(node.name, fired).items():
-        ctx.add(node, c, t, routed)
+        act = split.sums(active)
+        split.add(ctx.acc, node.name, start, steps, neuron_updates_active=act,
+                  neuron_updates_inactive=split.sizes[None, :] - act,
+                  spikes=split.sums(fired))  # fmt: skip
+    router = ctx.sites.router(node.name)
+    if router is not None:
+        router.add(ctx.acc, node.name, start, fired)
 
 
 def _lif(ctx: Context, node: Node, ins: Inputs) -> torch.Tensor:
-    """Step by step with explicit state; the spikes overwrite a temporary input in place."""
+    """Step by step with explicit state; the spikes overwrite a temporary input in place.
+
+    Unplaced, each step's counts are summed as it runs (no (T, ...) masks are kept).
+    """
     op = node.op
     assert isinstance(op, LIF)
     x = ins[0]
     out = x if ctx.can_overwrite(node.inputs[0], node) else torch.empty_like(x)
     v = initial_membrane(node, ins, ctx.state_in)
     v = None if v is None else v.clone()
+    keep = ctx.sites.splitter(node.name) is not None or ctx.sites.router(node.name) is not None
+    shape = x.shape if keep else (1, *x.shape[1:])
+    active = torch.empty(shape, dtype=torch.bool)
+    fired = torch.empty(shape, dtype=torch.bool)
+    sums = []
     for t in range(x.shape[0]):
-        x_t = x[t]
-        nonzero = x_t != 0  # before the spikes may overwrite the input
-        s, v, fired = lif_advance(op, x_t, v)
+        x_t, k = x[t], t if keep else 0
+        torch.ne(x_t, 0, out=active[k])  # before the spikes may overwrite the input
+        s, v, fired_t = lif_advance(op, x_t, v)
         out[t] = s
-        _step_counts(ctx, node, t, nonzero, fired)
+        fired[k] = fired_t
+        active[k] |= fired_t
+        if not keep:
+            sums.append((int(active[0].sum()), int(fired_t.sum())))
+    if keep:
+        step_counts(ctx, node, active, fired)
+    else:
+        core, per_step = ctx.sites.core(node.name), active[0].numel()
+        for t, (n_active, n_fired) in enumerate(sums):
+            idle = per_step - n_active
+            counts = OpCounts(
+                neuron_updates_active=n_active, neuron_updates_inactive=idle, spikes=n_fired
+            )
+            ctx.add(node, core, t, counts)
     assert v is not None
     ctx.membranes[neuron_key(node)] = v
     ctx.state_out[node.name] = v

@@ -185,22 +185,6 @@ def tile_masks(table: SliceTable, flat: int, shape: tuple[int, ...]) -> Masks:
     return out
 
 
-def element_cores(table: SliceTable, shape: tuple[int, ...]) -> np.ndarray:
-    """Core of every element of a per-step ``shape`` held by ``table``'s group (flat)."""
-    view = view4(shape)
-    assert view is not None
-    idx = []
-    for a in range(4):
-        i = np.arange(view[a])
-        if a == 0:
-            i = np.minimum(i, table.view[0] - 1)  # multiplexed batch: the same cores
-        idx.append(i // table.tile[a])
-    g = table.grid
-    flat = ((idx[0][:, None, None, None] * g[1] + idx[1][None, :, None, None]) * g[2]
-            + idx[2][None, None, :, None]) * g[3] + idx[3][None, None, None, :]  # fmt: skip
-    return table.cores[flat.reshape(-1)]
-
-
 def flat_product(masks: Masks) -> np.ndarray:
     """Flat indices (row-major over the mask lengths) of the product set of ``masks``."""
     sizes = [len(m) for m in masks]
@@ -217,24 +201,35 @@ class Geometry:
     def __init__(self, placement: Placement, profile: HardwareProfile) -> None:
         pos = placement.positions
         self.profile = profile
-        self.index = {int(c): i for i, c in enumerate(pos.core.tolist())}
+        self.order = np.argsort(pos.core, kind="stable")
+        self.sorted = pos.core[self.order]
         self.chip, self.local, self.xyz = pos.chip, pos.local, pos.xyz
         free = profile.is_unconstrained
         self.tile = pos.local if free else np.array([profile.core_tile(int(c)) for c in pos.local])
         self.mesh = profile.chip.mesh.topology == "mesh2d"
 
+    def _rows(self, cores: np.ndarray) -> np.ndarray:
+        i = np.minimum(np.searchsorted(self.sorted, cores), len(self.sorted) - 1)
+        if len(cores) and not np.array_equal(self.sorted[i], cores):
+            raise PartitionError("a placed core is missing from the placement's positions")
+        return self.order[i]
+
     def costs(self, src: np.ndarray, dst: np.ndarray) -> dict[str, np.ndarray]:
         """intra_tile, hops_ew, hops_ns, chip_crossings per (src core, dst core) pair."""
-        a = np.array([self.index[int(c)] for c in src], dtype=np.int64)
-        b = np.array([self.index[int(c)] for c in dst], dtype=np.int64)
+        a, b = self._rows(np.asarray(src)), self._rows(np.asarray(dst))
         same_chip = self.chip[a] == self.chip[b]
         intra = same_chip & (self.tile[a] == self.tile[b])
         d = np.abs(self.xyz[a] - self.xyz[b]) if self.mesh else np.zeros((len(a), 3), np.int64)
         ew = np.where(intra, 0, d[:, 0])
         ns = np.where(intra, 0, d[:, 1])
         cross = np.zeros(len(a), dtype=np.int64)
-        for i in np.nonzero(~same_chip)[0]:
-            cross[i] = self._chip_hops(int(self.chip[a[i]]), int(self.chip[b[i]]))
+        other = np.flatnonzero(~same_chip)
+        if len(other):
+            n = int(self.chip.max()) + 1
+            keys, inverse = np.unique(self.chip[a[other]] * n + self.chip[b[other]],
+                                      return_inverse=True)  # fmt: skip
+            hops = np.array([self._chip_hops(k // n, k % n) for k in keys.tolist()])
+            cross[other] = hops[inverse.reshape(-1)]
         return {"intra": intra.astype(np.int64), "ew": ew, "ns": ns, "cross": cross}
 
     def _chip_hops(self, x: int, y: int) -> int:

@@ -2,17 +2,19 @@
 
 ``Sites`` is what the executor asks of a placement. ``VirtualSites`` is the no-placement case:
 host ops on the host, everything else on one virtual core 0, no routing.
-``sad_deploy.executor.routing.PlacedSites`` derives the same answers from a ``Placement``.
+``sad_deploy.executor.placed.PlacedSites`` derives the same answers from a ``Placement``.
 """
 
 from __future__ import annotations
 
-from typing import Literal, Protocol
+from typing import TYPE_CHECKING, Literal, Protocol
 
-import torch
-
-from sad_deploy.counts import CoreId, OpCounts
+from sad_deploy.counts import CoreId
 from sad_deploy.ir import Graph, HostOp
+
+if TYPE_CHECKING:
+    from sad_deploy.executor.split import Splitter
+    from sad_deploy.executor.tiles import Router
 
 Side = Literal["host", "core", "route"]
 """host: the host CPU; core: neuromorphic cores; route: spike glue (copies, no compute)."""
@@ -31,12 +33,12 @@ class Sites(Protocol):
         """The single core of a node whose elements are not split (host: None)."""
         ...
 
-    def element_cores(self, node: str) -> torch.Tensor | None:
-        """Core of every per-step output element (flat, int64), or None for ``core(node)``."""
+    def splitter(self, node: str) -> Splitter | None:
+        """Per-core sums of the node's per-element counts, or None for ``core(node)``."""
         ...
 
-    def route(self, node: str, spikes: torch.Tensor) -> dict[CoreId, OpCounts]:
-        """Packets, hops and crossings of one step of a neuron node's spikes, per core."""
+    def router(self, node: str) -> Router | None:
+        """Packets, hops and crossings of a neuron node's spikes (None: no packets)."""
         ...
 
 
@@ -54,25 +56,10 @@ class VirtualSites:
         """Core 0, or the host for host ops."""
         return None if node in self._host else VIRTUAL_CORE
 
-    def element_cores(self, node: str) -> torch.Tensor | None:
+    def splitter(self, node: str) -> Splitter | None:
         """Never split: one core."""
         return None
 
-    def route(self, node: str, spikes: torch.Tensor) -> dict[CoreId, OpCounts]:
+    def router(self, node: str) -> Router | None:
         """No routing on one virtual core."""
-        return {}
-
-
-def split_counts(
-    cores: torch.Tensor | None, core: CoreId, **per_element: torch.Tensor
-) -> dict[CoreId, dict[str, int]]:
-    """Sum per-element counts (flat tensors) per core; ``cores`` None puts all on ``core``."""
-    if cores is None:
-        return {core: {k: int(v.sum()) for k, v in per_element.items()}}
-    used = torch.unique(cores)
-    length = int(cores.max()) + 1
-    sums = {
-        k: torch.bincount(cores, weights=v.reshape(-1).to(torch.float64), minlength=length)
-        for k, v in per_element.items()
-    }
-    return {int(c): {k: round(float(s[int(c)])) for k, s in sums.items()} for c in used.tolist()}
+        return None

@@ -1,0 +1,161 @@
+"""Per-core sums of per-element counts, as one small matrix product per axis.
+
+A node's element -> tile assignment is separable (``tiles``): per axis a, coordinate c_a(i)
+(-1 where no tile of the group holds position i), and the element's tile is the row-major
+index of its coordinates, or tile 0 when any axis has none (the assignment the element-wise
+walk gives: the last tile in flat order that holds it). Sums over tiles are therefore
+``x`` contracted with one one-hot matrix G_a[d, i] = 1[c_a(i) = d] per axis, plus the
+elements left over (tile 0). Synaptic events per destination tile of a conv need no
+per-output tensor either (``conv_tile_events``):
+
+    AC[d] = sum_{n,c,h,w} nz[n,c,h,w] G_0[d0,n] sum_{u,v} Wd[d1,c,u,v] A_h[d2,u,h] A_w[d3,v,w]
+
+with Wd the non-zero weights from input channel c at tap (u, v) into output channels of
+coordinate d1, and A_h[d2, u, h] = 1 when an output row of coordinate d2 reads row h at tap u.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from sad_deploy.counts import CountAccumulator
+from sad_deploy.executor.tiles import _flat, _last, axis_masks, group_coords
+from sad_deploy.ir import Conv2d, Graph
+from sad_deploy.partition import NeuronGroup, SliceTable
+
+_F32_EXACT = 2**24
+
+
+def _along(x: torch.Tensor, axis: int, g: torch.Tensor) -> torch.Tensor:
+    """Contract dim ``axis`` of x with the columns of g (rows: new coordinates)."""
+    return torch.movedim(torch.movedim(x, axis, -1) @ g.T, -1, axis)
+
+
+class Splitter:
+    """Per-(core, step) sums of per-element counts of one node."""
+
+    def __init__(self, coords: list[np.ndarray], table: SliceTable, numel: int) -> None:
+        self.grid, self.view = table.grid, tuple(len(c) for c in coords)
+        self.onehot = [
+            torch.from_numpy((c[None, :] == np.arange(g)[:, None]).astype(np.float64))
+            for c, g in zip(coords, table.grid, strict=True)
+        ]
+        self.identity = [
+            bool(np.array_equal(c, np.arange(g))) for c, g in zip(coords, self.grid, strict=True)
+        ]
+        per_axis = [oh.sum(1).numpy() for oh in self.onehot]
+        per_tile = np.einsum("a,b,c,d->abcd", *per_axis).reshape(-1)
+        self.missing = numel - int(per_tile.sum())
+        per_tile[0] += self.missing
+        self.order = np.argsort([g / n for g, n in zip(self.grid, self.view, strict=True)])
+        used = per_tile > 0
+        self.cores = np.unique(table.cores[used])
+        local = np.searchsorted(self.cores, table.cores)
+        self.tile_local = torch.from_numpy(np.where(used, local, 0))
+        sizes = np.bincount(local[used], weights=per_tile[used], minlength=len(self.cores))
+        self.sizes = np.rint(sizes).astype(np.int64)
+
+    @classmethod
+    def of(cls, graph: Graph, node: str, table: SliceTable, group: NeuronGroup) -> Splitter | None:
+        """The splitter of ``node`` in ``group`` (None: a node the group does not hold)."""
+        shape = graph.meta(node).shape
+        if node == table.group:
+            return cls(group_coords(table, shape), table, graph.meta(node).numel)
+        term = next((t for t in group.terms if t.value == node), None)
+        if term is None:
+            return None
+        coords = [_last(m) for m in axis_masks(graph, table, term.path)]
+        return cls(coords, table, graph.meta(node).numel)
+
+    def tile_sums(self, x: torch.Tensor, max_value: int = 1) -> torch.Tensor:
+        """(T, tiles) float64 sums of per-element counts x (T, ...) in [0, max_value]."""
+        steps = x.shape[0]
+        v = x.reshape(steps, *self.view)
+        exact32 = max_value * v[0].numel() < _F32_EXACT
+        dtype = torch.float32 if exact32 else torch.float64
+        y = v if v.dtype == dtype else v.to(dtype)
+        for a in self.order.tolist():
+            if not self.identity[a]:
+                y = _along(y, 1 + a, self.onehot[a].to(dtype))
+        tiles = y.reshape(steps, -1).to(torch.float64)
+        if self.missing:
+            left = v.reshape(steps, -1).sum(1, dtype=torch.float64) - tiles.sum(1)
+            tiles[:, 0] += left
+        return tiles
+
+    def to_cores(self, tiles: torch.Tensor) -> np.ndarray:
+        """(T, cores) int64 from (T, tiles) sums."""
+        out = torch.zeros(tiles.shape[0], len(self.cores), dtype=torch.float64)
+        out.index_add_(1, self.tile_local, tiles)
+        return np.rint(out.numpy()).astype(np.int64)
+
+    def sums(self, x: torch.Tensor, max_value: int = 1) -> np.ndarray:
+        """(T, cores) sums of per-element counts x (T, ...) in [0, max_value] (exact)."""
+        return self.to_cores(self.tile_sums(x, max_value))
+
+    def add(self, acc: CountAccumulator, node: str, start: int, steps: int,
+            **values: np.ndarray) -> None:  # fmt: skip
+        """Add (T, cores) arrays as cells of every used core and step."""
+        n = len(self.cores)
+        cores = np.tile(self.cores, steps)
+        at = np.repeat(start + np.arange(steps), n)
+        acc.add_block(node, cores, at, **{k: v.reshape(-1) for k, v in values.items()})
+
+
+def _tap_hits(onehot: torch.Tensor, size_in: int, k: int, stride: int, pad: int, dil: int
+              ) -> torch.Tensor:  # fmt: skip
+    """A[d, u, p] = 1 when an output position of coordinate d reads input p at tap u."""
+    g, size_out = onehot.shape
+    out = torch.zeros(g, k, size_in, dtype=torch.float64)
+    i = torch.arange(size_out)
+    for u in range(k):
+        p = i * stride - pad + u * dil
+        ok = (p >= 0) & (p < size_in)
+        out[:, u, p[ok]] = onehot[:, ok]  # i -> p is injective for one tap
+    return out
+
+
+class ConvTileEvents:
+    """Synaptic events per destination tile of one conv, from its input's non-zero mask."""
+
+    def __init__(self, op: Conv2d, weight: torch.Tensor, in_shape: tuple[int, ...],
+                 split: Splitter) -> None:  # fmt: skip
+        o_ch, c_g, kh, kw = weight.shape
+        _, c_in, h, w = in_shape
+        g0, g1, g2, g3 = split.onehot
+        nz = (weight != 0).to(torch.float64).reshape(op.groups, o_ch // op.groups, c_g, kh, kw)
+        wd = torch.einsum("dgo,gocuv->dgcuv", g1.reshape(-1, op.groups, o_ch // op.groups), nz)
+        self.wd = wd.reshape(g1.shape[0], c_in * kh * kw)
+        self.a_h = _tap_hits(g2, h, kh, op.stride[0], op.padding[0], op.dilation[0])
+        self.a_w = _tap_hits(g3, w, kw, op.stride[1], op.padding[1], op.dilation[1])
+        self.g0 = None if split.identity[0] else g0
+        self.split = split
+
+    def tiles(self, x: torch.Tensor) -> torch.Tensor:
+        """(T, tiles) events of every step of held spikes x (T, N, C, H, W), covered only."""
+        steps = x.shape[0]
+        y = (x != 0).to(torch.float64)
+        if self.g0 is not None:
+            y = _along(y, 1, self.g0)
+        t, n0, c = steps, y.shape[1], y.shape[2]
+        g2, kh, _ = self.a_h.shape
+        g3, kw, _ = self.a_w.shape
+        y = y.transpose(3, 4) @ self.a_h.reshape(-1, self.a_h.shape[2]).T  # (t,n0,c,W,g2*kh)
+        y = y.transpose(3, 4) @ self.a_w.reshape(-1, self.a_w.shape[2]).T  # (t,n0,c,g2kh,g3kw)
+        y = y.reshape(t, n0, c, g2, kh, g3, kw).permute(0, 1, 3, 5, 2, 4, 6)
+        ac = y.reshape(t * n0 * g2 * g3, -1) @ self.wd.T  # (t*n0*g2*g3, g1)
+        ac = ac.reshape(t, n0, g2, g3, -1).permute(0, 1, 4, 2, 3)
+        return ac.reshape(steps, -1)
+
+
+def flat_index(split: Splitter) -> np.ndarray:
+    """Tile of every element (flat), for tests: the assignment the sums use."""
+    coords = [oh.argmax(0).numpy() for oh in split.onehot]
+    held = [oh.sum(0).numpy() > 0 for oh in split.onehot]
+    shape = [[-1 if b == a else 1 for b in range(4)] for a in range(4)]
+    ok = np.ones(split.view, dtype=bool)
+    for a in range(4):
+        ok &= held[a].reshape(shape[a])
+    tile = _flat([c.reshape(s) for c, s in zip(coords, shape, strict=True)], split.grid)
+    return np.where(ok, tile, 0).reshape(-1)
