@@ -9,8 +9,16 @@ Per sample it measures (mean L2 over the 6 future points, metres):
 * ``select_gt_inputs``: the cost function's argmin with the gt occupancy and gt map (the
   training-time inputs) and the model's cost volume; ``select_pred``: the same with the model's
   own occupancy and map (evaluation); ``final``: the SGRU-refined plan (evaluation);
+  ``refine_oracle``: the SGRU refinement of the oracle candidate (what ``final`` would be if
+  the selection were perfect);
 * ``cost_volume_in_range``: the fraction of future cost-volume cells inside (0, 1), the only
-  range in which the clamped volume term of the cost changes (and passes a gradient).
+  range in which the clamped volume term of the cost changes (and passes a gradient);
+  ``volume_at_gt``: the mean raw volume at the cells where the cost reads the gt points (the
+  cost-volume target is 0 there and 1 beyond the radius);
+* ``select_end_minus_gt_end``: the selected candidate's last forward coordinate minus the gt's
+  (negative: the selection is too slow), with predicted inputs;
+* ``gap_<term>``: that cost term of the selected candidate minus that of the oracle candidate,
+  with predicted inputs (negative: the term favours the selection over the oracle).
 
 It prints the means as JSON.
 """
@@ -24,9 +32,41 @@ import torch
 
 from sad_deploy.data.synthetic import collate
 from sad_deploy.sad import build_model, load_checkpoint
+from sad_deploy.sad.cost import CostFunction
 from sad_deploy.sad.model import SAD
+from sad_deploy.sad.planning import split_hd_map
 from sad_deploy.train.cache import CachedDataset, scene_config_for
-from sad_deploy.train.schedule import Batch, forward_batch, gt_occupancy, oracle_candidates
+from sad_deploy.train.schedule import (
+    Batch,
+    forward_batch,
+    gt_cost_cells,
+    gt_occupancy,
+    oracle_candidates,
+)
+
+# Term name -> (clamp range, reader of the term) in CostFunction's order.
+TERMS = {
+    "safety": (0.0, lambda f, t, v, o, hd, g: f.safetycost(t, o)),
+    "headway": (0.0, lambda f, t, v, o, hd, g: f.headwaycost(t, o, split_hd_map(hd)[1])),
+    "divider": (0.0, lambda f, t, v, o, hd, g: f.lrdividercost(t, split_hd_map(hd)[0])),
+    "comfort": (0.0, lambda f, t, v, o, hd, g: f.comfortcost(t)),
+    "progress": (-100.0, lambda f, t, v, o, hd, g: f.progresscost(t, g)),
+    "rule": (0.0, lambda f, t, v, o, hd, g: f.rulecost(t, split_hd_map(hd)[1])),
+    "volume": (0.0, lambda f, t, v, o, hd, g: f.costvolume(t, v)),
+}
+
+
+def cost_terms(
+    cost: CostFunction,
+    traj: torch.Tensor,
+    inputs: tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor],
+) -> dict[str, float]:
+    """Each clamped cost term of one (1, T, 3) trajectory, summed over time (as in the cost)."""
+    mirrored = traj[:, None, :, :2] * torch.tensor([-1.0, 1.0], device=traj.device)
+    return {
+        name: float(torch.clamp(read(cost, mirrored, *inputs), low, 100.0).sum())
+        for name, (low, read) in TERMS.items()
+    }
 
 
 def _mean_l2(traj: torch.Tensor, gt: torch.Tensor) -> float:
@@ -54,12 +94,24 @@ def diagnose_sample(model: SAD, batch: Batch) -> dict[str, float]:
             *args, gt_occupancy(batch, p), hd_gt.float(), commands, target
         )
     future = volume[:, p:]
+    oracle = oracle_candidates(model, batch)
+    with torch.no_grad():
+        refined_oracle = model.planning.refine(oracle, pred.h0, target)
+    cells = gt_cost_cells(model, batch)[0][0]
+    at_gt = future[0, torch.arange(len(cells)), cells[:, 0], cells[:, 1]]
+    inputs = (future, occupancy, hd, target)
+    chosen = cost_terms(model.planning.cost_function, pred.selected_traj, inputs)
+    best = cost_terms(model.planning.cost_function, oracle, inputs)
     return {
-        "oracle": _mean_l2(oracle_candidates(model, batch), gt[:, 1:]),
+        "oracle": _mean_l2(oracle, gt[:, 1:]),
         "select_gt_inputs": _mean_l2(with_gt.selected_traj, gt[:, 1:]),
         "select_pred": _mean_l2(pred.selected_traj, gt[:, 1:]),
         "final": _mean_l2(pred.final_traj, gt[:, 1:]),
+        "refine_oracle": _mean_l2(refined_oracle, gt[:, 1:]),
         "cost_volume_in_range": float(((future > 0) & (future < 1)).float().mean()),
+        "volume_at_gt": float(at_gt.mean()),
+        "select_end_minus_gt_end": float(pred.selected_traj[0, -1, 1] - gt[0, -1, 1]),
+        **{f"gap_{name}": chosen[name] - best[name] for name in TERMS},
     }
 
 

@@ -7,6 +7,8 @@ weights on a held-out synthetic set (another seed, default scene density) and pr
 as JSON. ``--resume`` continues from the last epoch checkpoint in ``--out``. ``--official`` drops
 the recipe's deviations (margin weight 0.5, no imitation warm-up, one lr, clip everything,
 default vehicle density, vehicle class weight 2, no cost-volume target, no oracle refinement).
+``--margin-weight``, ``--costvolume-weight`` and ``--costvolume-radius`` override those recipe
+fields; with ``--init-from W --stages planning:1:LR`` they run a planning fine-tune of W.
 """
 
 from __future__ import annotations
@@ -51,8 +53,12 @@ def parse_stages(text: str) -> tuple[StageConfig, ...]:
     return tuple(stages)
 
 
-def main() -> None:
-    """Parse the arguments, train, evaluate on the held-out set, print the metrics."""
+# Recipe fields that the command line may override (the fine-tune experiments use them).
+OVERRIDABLE = ("margin_weight", "costvolume_weight", "costvolume_radius")
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    """The command line of the training command."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, default=Path("runs/tiny"))
     parser.add_argument("--cache-dir", type=str, default=None)
@@ -66,9 +72,15 @@ def main() -> None:
     parser.add_argument("--official", action="store_true", help="the official loss set-up")
     parser.add_argument("--stages", type=parse_stages, default=DEFAULT_STAGES)
     parser.add_argument("--init-from", type=str, default=None, help="start from these weights")
-    args = parser.parse_args()
-    torch.set_num_threads(args.threads)
-    config = TrainConfig(
+    for key in OVERRIDABLE:
+        parser.add_argument(f"--{key.replace('_', '-')}", type=float, default=None)
+    return parser.parse_args(argv)
+
+
+def build_config(args: argparse.Namespace) -> TrainConfig:
+    """The TrainConfig of the parsed command line: recipe (or official), then overrides."""
+    overrides = {key: getattr(args, key) for key in OVERRIDABLE if getattr(args, key) is not None}
+    return TrainConfig(
         model="tiny",
         n_train=args.n_train,
         train_seed=args.seed,
@@ -78,8 +90,15 @@ def main() -> None:
         log_every=args.log_every,
         stages=args.stages,
         init_from=args.init_from,
-        **({} if args.official else RECIPE),
+        **(({} if args.official else RECIPE) | overrides),
     )
+
+
+def main() -> None:
+    """Parse the arguments, train, evaluate on the held-out set, print the metrics."""
+    args = parse_args()
+    torch.set_num_threads(args.threads)
+    config = build_config(args)
     start = time.perf_counter()
     weights = train(config, args.out, resume=args.resume)
     print(f"training wall time: {time.perf_counter() - start:.0f} s")

@@ -152,3 +152,23 @@ def test_train_config_carries_the_recipe() -> None:
         8.0,
     )
     assert TrainConfig().loss_recipe() == LossRecipe()  # defaults: the official loss
+
+
+def test_training_command_overrides_recipe_fields() -> None:
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "scripts" / "train_tiny.py"
+    spec = importlib.util.spec_from_file_location("train_tiny", path)
+    assert spec is not None and spec.loader is not None
+    script = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(script)
+    default = script.build_config(script.parse_args([]))
+    assert default.costvolume_weight == script.RECIPE["costvolume_weight"]
+    args = ["--costvolume-weight", "3", "--costvolume-radius", "10", "--init-from", "w.st"]
+    tuned = script.build_config(script.parse_args([*args, "--stages", "planning:1:1e-3"]))
+    assert (tuned.costvolume_weight, tuned.costvolume_radius) == (3.0, 10.0)
+    assert tuned.margin_weight == script.RECIPE["margin_weight"]  # not overridden: the recipe's
+    assert tuned.init_from == "w.st" and [s.name for s in tuned.stages] == ["planning"]
+    official = script.build_config(script.parse_args(["--official", "--margin-weight", "0.1"]))
+    assert official.margin_weight == 0.1 and official.costvolume_weight == 0.0

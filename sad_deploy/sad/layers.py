@@ -4,16 +4,14 @@ from __future__ import annotations
 
 import torch
 from torch import nn
-from torch.fx._symbolic_trace import is_fx_tracing
 
 
 def batch_norm_fresh(bn: nn.Module, x: torch.Tensor) -> torch.Tensor:
     """``bn(x)`` for an `x` nothing else reads (a conv's fresh output).
 
     In inference the result overwrites `x`. It goes through the same aten kernel as ``bn(x)``,
-    so the values are bitwise equal, and the second full-size buffer disappears: at the
-    official config the encoder's first block held 1.5 GB of conv output and another 1.5 GB
-    of BN output at its memory peak.
+    so the values are bitwise equal, and one full-size buffer less is written (1.5 GB after the
+    official encoder's first expanding conv; the process peak itself sits inside that conv).
     """
     inplace = (
         isinstance(bn, nn.BatchNorm2d)
@@ -21,7 +19,7 @@ def batch_norm_fresh(bn: nn.Module, x: torch.Tensor) -> torch.Tensor:
         and bn.affine
         and bn.running_mean is not None
         and not torch.is_grad_enabled()
-        and not is_fx_tracing()
+        and not isinstance(x, torch.fx.Proxy)
         and x.is_contiguous()
     )
     if not inplace:
