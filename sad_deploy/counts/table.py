@@ -1,153 +1,25 @@
-"""Operation counts: the contract between the executor and the energy and latency models.
-
-`OpCounts` is a frozen, summable record of what happened (tinygrad's `Estimates`): the executor
-produces one per (node, core, time step); `energy` and `latency` are pure functions of them and a
-hardware profile. Every field is a non-negative int; its exact meaning is part of the contract:
-
-- `ac`: synaptic events delivered by synapse ops whose input is a spike tensor: for each spike,
-  one per synapse it actually reaches (exact at padded borders and strides). Attributed to the
-  core that holds the reached synapses (the destination core).
-- `mac_dense`: dense connections of synapse ops whose input is real-valued: every (input,
-  weight) product of the op, zero inputs included (the FLOP count of an ANN layer).
-- `mac_effective`: those of `mac_dense` whose input is non-zero (NeuroBench's effective MACs);
-  always `<= mac_dense`. A graded-spike chip sends only these as events.
-- `neuron_updates_active`: neuron updates in a step where the neuron received input or spiked.
-- `neuron_updates_inactive`: neuron updates of idle neurons (leak only). Active + inactive =
-  neurons x steps for every neuron op that is evaluated every step.
-- `spikes`: spikes emitted by neuron ops (one per neuron per step it fires). Attributed to the
-  core holding the neuron.
-- `packets`: spike packets sent: one per (emitted spike, destination core holding synapses it
-  reaches), the source core itself included. Attributed to the source core.
-- `packets_in`: spike packets received, attributed to the destination core; over a whole run
-  `sum(packets_in) == sum(packets)` (each packet is sent once and received once).
-- `intra_tile_packets`: the subset of `packets` whose destination core is on the source's tile
-  (same core included); these pay `spike_within_tile` instead of hops. Source core.
-- `hops_ew`, `hops_ns`: tile hops east-west and north-south summed over the other packets,
-  dimension-order routed (`HardwareProfile.tile_hops`), on every chip the packet crosses.
-  Source core.
-- `chip_crossings`: chip-to-chip link crossings summed over packets (`chip_hops`). Source core.
-- `host_flops`: MAC-equivalent work of host ops (lift-splat, softmax, trajectory cost), one
-  per multiply-accumulate or other arithmetic operation.
-- `host_bytes_in`, `host_bytes_out`: bytes crossing the host/core boundary into the cores
-  (host -> core) and out of them (core -> host).
-
-`CountTable` holds counts keyed by (node name, core id, time step), where core id is the
-system-wide core index of the profile (chip-major, `HardwareProfile.split_core`) or `HOST`
-(None) for work on the host, and time step is the global step index from 0.
-"""
+"""`CountTable` and `CountAccumulator`: a run's counts by (node, core, step), as int64 rows."""
 
 from __future__ import annotations
 
 from collections import defaultdict
 from collections.abc import ItemsView, Iterable, Iterator, Mapping, ValuesView
-from dataclasses import dataclass, fields, is_dataclass
+from dataclasses import dataclass
 from types import MappingProxyType
 from typing import Any, Final
 
 import numpy as np
 
-from sad_deploy.errors import ArtifactError, ExecutionError
-
-CoreId = int | None
-"""System-wide core index (chip-major), or `HOST` (None) for host work."""
-
-HOST: Final[None] = None
-"""Core id of work done on the host or an embedded CPU."""
-
-CellKey = tuple[str, CoreId, int]
-"""(node name, core id, time step) of one `CountTable` cell."""
-
-
-@dataclass(frozen=True, slots=True)
-class OpCounts:
-    """Counts of one node, core or step (field meanings: see the module docstring)."""
-
-    ac: int = 0
-    mac_dense: int = 0
-    mac_effective: int = 0
-    neuron_updates_active: int = 0
-    neuron_updates_inactive: int = 0
-    spikes: int = 0
-    packets: int = 0
-    packets_in: int = 0
-    intra_tile_packets: int = 0
-    hops_ew: int = 0
-    hops_ns: int = 0
-    chip_crossings: int = 0
-    host_flops: int = 0
-    host_bytes_in: int = 0
-    host_bytes_out: int = 0
-
-    def __post_init__(self) -> None:
-        for name in FIELD_NAMES:
-            value = getattr(self, name)
-            # bool is an int subclass but a count of True is a bug in the caller.
-            if type(value) is not int or value < 0:
-                raise ExecutionError(
-                    f"OpCounts.{name} must be a non-negative int, got {value!r}; "
-                    "counts are whole numbers of events"
-                )
-        if self.mac_effective > self.mac_dense:
-            raise ExecutionError(
-                f"OpCounts.mac_effective ({self.mac_effective}) exceeds mac_dense "
-                f"({self.mac_dense}); effective MACs are a subset of the dense ones"
-            )
-
-    def __add__(self, other: OpCounts) -> OpCounts:
-        """Field-wise sum."""
-        if not isinstance(other, OpCounts):
-            return NotImplemented
-        return OpCounts(*(getattr(self, n) + getattr(other, n) for n in FIELD_NAMES))
-
-    def __radd__(self, other: object) -> OpCounts:
-        """`0 + counts` (what `sum()` starts from) is `counts`."""
-        if isinstance(other, int) and not isinstance(other, bool) and other == 0:
-            return self
-        return NotImplemented
-
-    def __mul__(self, times: int) -> OpCounts:
-        """The counts of `times` repetitions: every field multiplied by `times` (an int >= 0)."""
-        if type(times) is not int:
-            return NotImplemented
-        if times < 0:
-            raise ExecutionError(f"OpCounts repeat count must be >= 0, got {times}")
-        return OpCounts(*(getattr(self, n) * times for n in FIELD_NAMES))
-
-    __rmul__ = __mul__
-
-    @property
-    def is_zero(self) -> bool:
-        """Whether every count is zero."""
-        return not any(getattr(self, n) for n in FIELD_NAMES)
-
-    @property
-    def neuron_updates(self) -> int:
-        """All neuron updates, active + inactive."""
-        return self.neuron_updates_active + self.neuron_updates_inactive
-
-    def to_dict(self) -> dict[str, int]:
-        """Every field by name (zeros included), in declaration order."""
-        return {n: getattr(self, n) for n in FIELD_NAMES}
-
-    @classmethod
-    def from_dict(cls, data: Mapping[str, Any]) -> OpCounts:
-        """Inverse of `to_dict`; missing fields are 0, unknown ones are refused."""
-        unknown = sorted(set(data) - set(FIELD_NAMES))
-        if unknown:
-            raise ArtifactError(
-                f"unknown OpCounts field(s) {unknown}; known fields: {', '.join(FIELD_NAMES)}"
-            )
-        return cls(**{n: data[n] for n in FIELD_NAMES if n in data})
-
-
-FIELD_NAMES: Final[tuple[str, ...]] = tuple(f.name for f in fields(OpCounts))
-"""Names of the `OpCounts` fields, in declaration order."""
-
-_FIELD_INDEX: Final[Mapping[str, int]] = MappingProxyType({n: i for i, n in enumerate(FIELD_NAMES)})
-
-ZERO: Final[OpCounts] = OpCounts()
-"""All-zero counts."""
-
+from sad_deploy.counts.ops import (
+    _FIELD_INDEX,
+    FIELD_NAMES,
+    HOST,
+    ZERO,
+    CellKey,
+    CoreId,
+    OpCounts,
+)
+from sad_deploy.errors import ExecutionError
 
 _FLOAT_EXACT: Final = 2**53
 """Integers below this add exactly in float64."""
@@ -438,15 +310,3 @@ def _block_cells(
         for n, c, s, r in zip(node.tolist(), core.tolist(), step.tolist(), rows.tolist(),
                               strict=True):  # fmt: skip
             yield (by_index[n], _core_key(c), s), OpCounts(*r)
-
-
-def plain(obj: object) -> Any:
-    """JSON-ready copy of a counts or report object: dataclasses and mappings become dicts,
-    tuples lists; properties are not included."""
-    if is_dataclass(obj) and not isinstance(obj, type):
-        return {f.name: plain(getattr(obj, f.name)) for f in fields(obj)}
-    if isinstance(obj, Mapping):
-        return {k: plain(v) for k, v in obj.items()}
-    if isinstance(obj, tuple | list):
-        return [plain(v) for v in obj]
-    return obj
