@@ -107,16 +107,34 @@ def test_quantized_layer_then_lif_matches_float_until_decay_inexact(seed: int) -
     assert torch.equal(got, torch.stack(membranes[:horizon]))
 
 
-def test_strict_comparator_differs_only_on_ties() -> None:
+def test_strict_comparator_fires_on_ties_and_early_only_within_one_mantissa_step() -> None:
     strict = loihi()
     p_gt = lif_params_to_int(2.0, 1.0, SIGMA, strict)
     p_ge = lif_params_to_int(2.0, 1.0, SIGMA, GE)
-    assert p_gt.v_th_int == p_ge.v_th_int + 1 and p_gt.vth_mantissa == p_ge.vth_mantissa
-    tie = torch.tensor([1 << 18, (1 << 18) + 1, (1 << 18) - 1])  # H = theta, above, below
-    zero = torch.zeros(3, dtype=torch.int64)
-    s_ge, _, _ = int_lif_step(tie, zero, p_ge, GE)
-    s_gt, _, _ = int_lif_step(tie, zero, p_gt, strict)
-    assert s_ge.tolist() == [1, 1, 0] and s_gt.tolist() == [0, 1, 0]
+    theta = p_ge.v_th_int  # theta / nu = 2^18
+    step = 1 << strict.threshold_shift
+    # v > (m << 6) fires from (m << 6) + 1: the largest such threshold not above theta / nu
+    assert p_gt.v_th_int == (p_gt.vth_mantissa << 6) + 1 == theta - step + 1
+    h = torch.tensor([theta, theta + 1, theta - step + 1, theta - step])
+    zero = torch.zeros(4, dtype=torch.int64)
+    s_ge, _, _ = int_lif_step(h, zero, p_ge, GE)
+    s_gt, _, _ = int_lif_step(h, zero, p_gt, strict)
+    assert s_ge.tolist() == [1, 1, 0, 0] and s_gt.tolist() == [1, 1, 1, 0]
+
+
+def test_strict_lif_matches_float_on_threshold_ties() -> None:
+    # X on the 2^-3 grid: H hits theta = 1 exactly often (e.g. X = 2, or V = 1/2 then X = 3/2);
+    # increments X / 2 are multiples of 2^14 LSBs, so 12 steps keep every decay exact
+    g = torch.Generator().manual_seed(3)
+    x_seq = (torch.randint(0, 20, (12, 512), generator=g) / 8.0).double()
+    strict = loihi()
+    params = lif_params_to_int(2.0, 1.0, SIGMA, strict)
+    run = int_lif_run(torch.round(x_seq / 2.0 / params.v_unit).long(), params, strict)
+    spikes, _, previous = float_lif(x_seq)
+    ties = sum(int((v / 2 + x / 2 == 1.0).sum()) for v, x in zip(previous, x_seq, strict=True))
+    assert ties > 100
+    assert all(bool(decay_exact(v, params.v_unit, 2.0).all()) for v in previous)
+    assert torch.equal(run.spikes.double(), torch.stack(spikes))
 
 
 def test_decay_rounds_toward_zero_like_the_hardware() -> None:

@@ -18,6 +18,7 @@ from sad_deploy.ir import (
     Conv2d,
     Graph,
     GraphBuilder,
+    Heaviside,
     Kind,
     TensorMeta,
 )
@@ -185,6 +186,26 @@ def test_real_input_group_is_host_without_graded_spikes() -> None:
     assert min(_agreement(graph, l2, inputs(graph, 3)).values()) >= 0.98
 
 
+@pytest.mark.parametrize("threshold", [0.0, -0.5, 0.75])
+def test_heaviside_fires_on_ties_and_below_zero_thresholds(threshold: float) -> None:
+    # a + b is exactly the threshold in a third of the elements (float fires: x >= threshold)
+    g = torch.Generator().manual_seed(0)
+    a = torch.randint(-16, 16, (T, 2, 64), generator=g) / 8.0
+    b = torch.randint(-16, 16, (T, 2, 64), generator=g) / 8.0
+    b[..., ::3] = threshold - a[..., ::3]
+    bld = GraphBuilder()
+    meta = TensorMeta((2, 64), "float32", "real", T)
+    s = bld.add("sum", Add(), [bld.input("a", meta), bld.input("b", meta)])
+    bld.output("out", bld.add("h", Heaviside(threshold), [s]))
+    graph = bld.build()
+    sample = {"a": a, "b": b}
+    q = quantize_graph(graph, load_profile("loihi2"), [sample])
+    assert q.on_core("h") and q.numerics.threshold_compare == "gt"  # type: ignore[union-attr]
+    want = interpret(graph, sample)["out"]
+    assert int(want[..., ::3].sum()) == want[..., ::3].numel()
+    assert torch.equal(run_quantized(q, sample).outputs["out"], want)
+
+
 def test_two_bit_weights_on_a_wide_layer_name_the_layer() -> None:
     graph = spiking_graph()
     w = graph.params["conv2.w"]
@@ -269,8 +290,11 @@ def test_tiny_on_loihi2_runs_without_overflow_and_the_encoder_stem_agrees(
 @pytest.mark.slow
 @pytest.mark.xfail(
     strict=False,
-    reason="the float tiny model is chaotic: a 1e-6 relative weight perturbation already flips "
-    ">1% of spikes in 61 of 124 neuron layers and moves the plan 0.28 m (see the report)",
+    reason="the float tiny model is chaotic: float-vs-float with 1e-6 relative weight noise "
+    "gives min spike agreement 0.79, >1% flips in 62-65 of 124 neuron layers, vehicle IoU "
+    "0.25-0.32 and plan L2 9.5-11.3 m; loihi2 integers give 0.65, 111 of 124, 0.17 and 11.2 m "
+    "(2026-12-13 weights). Fed the float run's inputs, every integer LIF agrees >= 99.9%; only "
+    "GRU gates differ, on pre-activations of +-1e-10 (float noise around the threshold 0)",
 )
 def test_tiny_on_loihi2_meets_the_agreement_target(
     tiny_case: tuple[Graph, dict[str, torch.Tensor]],

@@ -286,7 +286,7 @@ def _synapse(
         "spike" if spike else "graded", s_in, num.weight_bits, qt.stats, b_err,
     )  # fmt: skip
     new_op = dataclasses.replace(op, weight=w_name, bias=b_name)  # type: ignore[type-var]
-    return spec, new, Node(node.name, new_op, node.inputs, node.meta, node.source)
+    return spec, new, dataclasses.replace(node, op=new_op)  # keeps its neuron group
 
 
 def _neuron(node: Node, plan: GroupPlan, sigma: float, unit: float, num: IntNumerics) -> NeuronSpec:
@@ -300,14 +300,7 @@ def _neuron(node: Node, plan: GroupPlan, sigma: float, unit: float, num: IntNume
             p.vth_mantissa, p.v_th_int, p.v_unit, plan.fold, p.threshold_error, p.tau_error,
         )  # fmt: skip
     assert isinstance(op, Heaviside)
-    target = op.threshold / unit
-    step = 1 << num.threshold_shift
-    if num.threshold_compare == "gt":  # fires at v > m << shift, i.e. v >= (m << shift) + 1
-        mant = max(0, math.ceil((target - 1) / step))
-        v_th = (mant << num.threshold_shift) + 1
-    else:
-        mant = max(0, round(target / step))
-        v_th = mant << num.threshold_shift
+    mant, v_th = _heaviside_register(op.threshold / unit, num, node.where())
     err = v_th * unit - op.threshold
     return NeuronSpec(
         node.name, plan.name, "Heaviside", 1.0, op.threshold, num.decay_unity,
@@ -319,3 +312,24 @@ def _glue(node: Node, plan: GroupPlan, unit: float) -> GlueSpec:
     """Integer form of a dendrite glue op (validated in group_plan)."""
     offset = float(getattr(node.op, "offset", 0.0))
     return GlueSpec(node.name, plan.name, round(offset / (plan.fold * unit)))
+
+
+def _heaviside_register(target: float, num: IntNumerics, where: str) -> tuple[int, int]:
+    """(mantissa, v_th_int) of a Heaviside: it fires iff u >= ceil(target), ties included.
+
+    A Heaviside holds no state, so a constant compartment bias b is a pure threshold offset:
+    the comparator fires at u + b > m << shift (strict) or u + b >= m << shift, so v_th_int =
+    (m << shift) + strict - b for the smallest m >= 0 with b >= 0. Threshold 0 on a strict
+    chip is m = 0, b = 1: fire iff u >= 0, as the float 1[x >= 0] on every grid point.
+    """
+    v_th = math.ceil(target)
+    strict = int(num.threshold_compare == "gt")
+    mant = max(0, -(-(v_th - strict) // (1 << num.threshold_shift)))
+    bias = (mant << num.threshold_shift) + strict - v_th
+    bias_max = ((1 << (num.bias_mantissa_bits - 1)) - 1) << ((1 << num.bias_exp_bits) - 1)
+    if mant >= 1 << num.threshold_mantissa_bits or bias > bias_max:
+        raise QuantizationError(
+            f"layer {where}: Heaviside threshold of {target:.6g} LSBs needs mantissa {mant} and "
+            f"bias {bias} on {num.name}; the layer's scale does not fit its threshold"
+        )
+    return mant, v_th

@@ -4,6 +4,7 @@ For group G with base b (LIF: v_threshold; Heaviside: |threshold| or 1), fold f 
 decay-input LIF, else 1), v_unit(n) = b 2^-n / 2^a (a = act_shift), the limits on n are
 
     threshold  theta / v_unit = 2^(n + a) needs a mantissa 2^(n + a - shift) < 2^mantissa_bits
+               (a Heaviside below 0 needs it as a compartment bias instead)
     voltage    max|v| / v_unit < 2^(voltage_bits - 1 - headroom), max|v| <= max(theta, max|X|)
                (|V| never exceeds max(theta, max|X|) for H = (1 - 1/tau) V + X / tau; tau max|X|
                without decay_input), from calibration
@@ -179,6 +180,12 @@ def plan_group(
     else:
         assert isinstance(op, Heaviside)
         base, fold, a_v, n_min = (abs(op.threshold) or 1.0), 1.0, a_x, -N_CAP
+        if op.threshold != 0.0:  # |threshold| / v_unit = 2^(n + a) as mantissa or as a bias
+            limits["threshold"] = (
+                num.threshold_mantissa_bits - 1 + num.threshold_shift - act
+                if op.threshold > 0
+                else num.bias_mantissa_bits - 2 + (1 << num.bias_exp_bits) - 1 - act
+            )
     if a_v > 0:
         limits["voltage"] = _log2_floor(2.0 ** (num.voltage_bits - 1 - headroom - act) * base / a_v)
     if num.current_bits > 0 and a_x > 0:

@@ -36,8 +36,11 @@ a membrane j steps after its last reset is a multiple of 2^(q - r(j-1)) LSBs, so
 exact while no neuron holds a non-zero membrane for more than floor(q / r) steps without
 firing. E.g. tau = 2, theta = 1, sigma = 2^-12 (nu = 2^-18), increments on the 2^-7 grid:
 q = 11, exact for runs of up to 11 steps. Outside (v) the integer model truncates the decay by
-< 1 LSB per step. With a strict comparator and theta/nu = 2^n, theta_int = theta/nu + 1: the
-integer neuron differs from the float one exactly on the ties H_t = theta.
+< 1 LSB per step. A strict comparator (v > m << shift) cannot express theta_int = theta/nu =
+2^k; we take m = 2^(k - shift) - 1, i.e. theta_int = theta/nu - 2^shift + 1: the ties H_t = theta
+(frequent when inputs sit on a coarse dyadic grid) fire as in the float model, and the integer
+neuron fires early only for H_t in [theta - (2^shift - 1) nu, theta), a window far narrower
+than the weight rounding error. (Taking theta_int = theta/nu + 1 instead misses every tie.)
 """
 
 from __future__ import annotations
@@ -61,7 +64,7 @@ class IntLIFParams:
     du: int  # effective current decay; 2^decay_bits = no current memory
     dv: int  # effective voltage decay, 2^decay_bits / tau rounded
     vth_mantissa: int  # hardware register: threshold = mantissa << threshold_shift
-    v_th_int: int  # spike iff v >= v_th_int (a strict comparator adds 1)
+    v_th_int: int  # spike iff v >= v_th_int (strict comparator: (vth_mantissa << shift) + 1)
     v_unit: float  # real value of one LSB of v: weight_scale / 2^act_shift
     threshold_error: float  # v_th_int * v_unit - v_threshold (real units)
     tau_error: float  # 2^decay_bits / dv - tau (0 when tau divides 2^decay_bits)
@@ -110,11 +113,18 @@ def _int_only(numerics: Numerics, layer: str) -> IntNumerics:
 
 
 def _threshold_register(target: float, numerics: IntNumerics, layer: str) -> tuple[int, int]:
-    """Mantissa and effective integer threshold (spike iff v >= it) nearest above ``target``."""
+    """Mantissa and effective integer threshold (spike iff v >= it) for ``target`` LSBs.
+
+    A strict comparator fires at v >= (m << shift) + 1, which never equals a power-of-two
+    target: the largest such value at or below ``target`` is taken (the smallest above it when
+    that mantissa would be 0), so a membrane exactly at the threshold fires as in the float
+    model. Ties are common: inputs on a coarse dyadic grid land on theta exactly.
+    """
     step = 1 << numerics.threshold_shift
     strict = numerics.threshold_compare == "gt"
-    # a strict comparator fires at v >= (m << shift) + 1: pick the smallest m reaching target
-    mant = math.ceil((target - 1) / step) if strict else round(target / step)
+    mant = math.floor((target - 1) / step) if strict else round(target / step)
+    if strict and mant < 1:
+        mant = math.ceil((target - 1) / step)
     man_max = (1 << numerics.threshold_mantissa_bits) - 1
     if not 1 <= mant <= man_max:
         raise QuantizationError(

@@ -83,8 +83,9 @@ class NeuronSpec:
         u = fit_I(x);  h = fit_V(trunc(v (2^decay_bits - dv) / 2^decay_bits) + u)
         s = 1[h >= v_th_int];  v = h (1 - s)
 
-    Heaviside: u = fit_I(x); s = 1[u >= v_th_int]; no state. LIFMembrane returns v after the
-    last step, int64 in units of v_unit.
+    Heaviside: u = fit_I(x); s = 1[u >= v_th_int]; no state (v_th_int = ceil(threshold / v_unit),
+    on chip (vth_mantissa << shift) + 1 - b with a compartment bias b >= 0 for a strict
+    comparator). LIFMembrane returns v after the last step, int64 in units of v_unit.
     """
 
     node: str
