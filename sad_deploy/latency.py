@@ -14,7 +14,7 @@ Network is a drain model: the packets a core sends leave one after another, each
 route time (no pipelining, no contention between sources), and the slowest source core bounds
 the step. Per-core sums cannot give the longest single packet, so this is an upper bound.
 
-Sync depends on `timestep.mode` (table `_CLOCKS`): barrier mode adds `barrier_ns(tiles_used)`
+Sync depends on `timestep.mode` (`latency_clock.CLOCKS`): barrier mode adds `barrier_ns(tiles_used)`
 plus `multichip_barrier_ns(chips_used)` when chips_used > 1, and waits for
 `realtime_step_ns` if the profile throttles; fixed_tick mode waits until the tick ends (a
 busy part longer than the tick overruns it, noted); async mode has no step and is refused.
@@ -44,12 +44,12 @@ from sad_deploy.energy import (
     mac_site,
 )
 from sad_deploy.errors import ExecutionError, PartitionError, ProfileError
-from sad_deploy.hwprofile import Barrier, HardwareProfile
+from sad_deploy.hwprofile import HardwareProfile
+from sad_deploy.latency_clock import CLOCKS, Clock
 from sad_deploy.latency_report import LatencyReport, StepTime
 
 NS: Final = 1e-9
 PARTS: Final = ("compute", "network", "barrier", "host")
-_TRUST: Final = ("est", "derived", "vendor", "sim", "meas", "spec")
 
 _COMPUTE: Final = (
     ("synop", "ac"),
@@ -68,58 +68,6 @@ _NEURON_TIME: Final[Mapping[str, Callable[[int, int, float, float], float]]] = M
         "serial": lambda a, i, ta, ti: a * ta + i * ti,
         "parallel": lambda a, i, ta, ti: max(ta if a else 0.0, ti if i else 0.0),
     }
-)
-
-
-@dataclass(frozen=True, slots=True)
-class _Clock:
-    """How a step ends: sync = max(fixed_ns, floor_ns - busy)."""
-
-    fixed_ns: float
-    floor_ns: float
-    needs_busy: bool = True
-    """False when the step length does not depend on the busy time (a fixed tick)."""
-
-
-def _barrier_use(path: str, model: Barrier, value: float, count: float) -> FieldUse:
-    kinds = {p.ns.kind for p in model.points}
-    kind = next((k for k in _TRUST if k in kinds), None)
-    srcs = ",".join(sorted({p.ns.src for p in model.points if p.ns.src}))
-    return FieldUse(path, value, kind, srcs or None, None, count, "barrier")
-
-
-def _barrier_clock(
-    profile: HardwareProfile, led: Ledger, tiles: int, chips: int, steps: int
-) -> tuple[_Clock, list[FieldUse]]:
-    lat = profile.latency
-    on_chip = profile.barrier_ns(tiles)
-    uses = [_barrier_use("latency.barrier", lat.barrier, on_chip, steps)] if lat.barrier else []
-    multi = profile.multichip_barrier_ns(chips)
-    if chips > 1 and lat.barrier_multichip is not None:
-        uses.append(_barrier_use("latency.barrier_multichip", lat.barrier_multichip, multi, steps))
-    floor = 0.0
-    if profile.timestep.realtime_step_ns is not None:
-        floor = led.value("timestep.realtime_step_ns", steps, "barrier", "throttled steps")
-    return _Clock(on_chip + multi, floor), uses
-
-
-def _tick_clock(
-    profile: HardwareProfile, led: Ledger, tiles: int, chips: int, steps: int
-) -> tuple[_Clock, list[FieldUse]]:
-    return _Clock(0.0, led.value("timestep.tick_ns", steps, "barrier", "ticks"), False), []
-
-
-def _no_clock(
-    profile: HardwareProfile, led: Ledger, tiles: int, chips: int, steps: int
-) -> tuple[_Clock, list[FieldUse]]:
-    raise ProfileError(
-        f"{profile.name}: timestep.mode is async (fully event-driven, no global step), so the "
-        "barrier-step latency model does not apply; use a barrier or fixed_tick profile"
-    )
-
-
-_CLOCKS: Final = MappingProxyType(
-    {"barrier": _barrier_clock, "fixed_tick": _tick_clock, "async": _no_clock}
 )
 
 
@@ -223,7 +171,7 @@ def estimate_steps(
     n_steps = _check_rows(per_core_steps)
     tiles, chips = _chip_use(profile, sorted(per_core_steps), tiles_used, chips_used)
     led, events = (Ledger(profile, PARTS, fallback, unknown) for _ in range(2))
-    clock, uses = _CLOCKS[profile.timestep.mode](profile, led, tiles, chips, n_steps)
+    clock, uses = CLOCKS[profile.timestep.mode](profile, led, tiles, chips, n_steps)
     total = sum((c for row in per_core_steps.values() for c in row), OpCounts())
     notes: list[str] = []
     unit: dict[str, float] | None = None
@@ -249,7 +197,7 @@ def _steps(
     unit: Mapping[str, float] | None,
     site: MacSite,
     neuron: str,
-    clock: _Clock,
+    clock: Clock,
 ) -> tuple[list[StepTime], dict[int, float]]:
     """Step times and per-core compute totals (s); unknown busy time leaves only the clock."""
     steps, per_core = [], dict.fromkeys(per_core_steps, 0.0)
@@ -268,7 +216,7 @@ def _steps(
     return steps, per_core
 
 
-def _overruns(profile: HardwareProfile, steps: list[StepTime], clock: _Clock) -> list[str]:
+def _overruns(profile: HardwareProfile, steps: list[StepTime], clock: Clock) -> list[str]:
     late = sum(1 for s in steps if clock.floor_ns and s.compute_ns + s.network_ns > clock.floor_ns)
     if not late:
         return []
