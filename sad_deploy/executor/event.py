@@ -178,8 +178,15 @@ def synapse_events(
     workers = min(torch.get_num_threads(), x.shape[0])
     if workers < 2:
         return _conv_steps(op, weight, bias, x, want_per_output)
-    parts = list(_pool().map(lambda p: _conv_steps(op, weight, bias, p, want_per_output),
-                             torch.tensor_split(x, workers)))  # fmt: skip
+    # Each worker runs its scatter single-threaded: torch's own intra-op threads on top of
+    # the workers would oversubscribe the cores (measured slower than one thread alone).
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        parts = list(_pool().map(lambda p: _conv_steps(op, weight, bias, p, want_per_output),
+                                 torch.tensor_split(x, workers)))  # fmt: skip
+    finally:
+        torch.set_num_threads(threads)
     per = [p.per_output for p in parts]
     return EventResult(
         torch.cat([p.out for p in parts]),
