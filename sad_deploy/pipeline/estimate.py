@@ -18,10 +18,10 @@ from sad_deploy.pipeline.inputs import Calibration
 from sad_deploy.pipeline.layers import dense_flops, layer_nodes, paper_records, total_flops
 from sad_deploy.pipeline.sections import (
     chip_use,
+    failed_accounting,
+    failed_latency,
     latency_section,
     literature,
-    missing_accounting,
-    missing_latency,
     profile_accounting,
     values_used,
 )
@@ -54,7 +54,7 @@ def _latency(
             unknown="exclude",
         )
     except ProfileError as err:
-        return missing_latency("error", str(err)), None, f"latency: {err}"
+        return failed_latency(str(err)), None, f"latency: {err}"
     return latency_section(rep, placement), rep.total_s, None
 
 
@@ -116,7 +116,7 @@ def estimate_plan(
             warnings.append(f"profile energy is a lower bound: {'; '.join(est.unknown)}")
     except ProfileError as err:
         prof, node_mj, used, excluded, site = (
-            missing_accounting("profile", "error", str(err)),
+            failed_accounting("profile", str(err)),
             {},
             [],
             [],
@@ -132,7 +132,7 @@ def estimate_plan(
 def layer_rows(
     graph: Graph,
     calib: Calibration,
-    counts: CountTable | None,
+    counts: CountTable,
     node_energy_mj: Mapping[str, float],
     quant_errors: Mapping[str, float],
     placement: Placement,
@@ -144,7 +144,7 @@ def layer_rows(
     }
     rows = []
     for node in layer_nodes(graph):
-        c = counts.by_node.get(node.name) if counts is not None else None
+        c = counts.by_node.get(node.name)
         e = node_energy_mj.get(node.name)
         is_syn = isinstance(node.op, SynapseOp)
         rows.append(

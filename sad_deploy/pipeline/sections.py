@@ -93,12 +93,12 @@ def profile_accounting(est: EnergyReport) -> Accounting:
     )
 
 
-def missing_accounting(method: str, status: str, reason: str) -> Accounting:
-    """An accounting row whose stage did not run."""
+def failed_accounting(method: str, reason: str) -> Accounting:
+    """An accounting row that could not be computed (the reason says why)."""
     return Accounting(
         method=method,
         title=ACCOUNTING_TITLES[method],
-        status="error" if status == "error" else "not available",
+        status="error",
         reason=reason,
         total_mj=None,
         terms_mj={},
@@ -133,10 +133,10 @@ def latency_section(report: LatencyReport, placement: Placement) -> LatencySecti
     )
 
 
-def missing_latency(status: str, reason: str) -> LatencySection:
-    """The latency section when there are no counts."""
+def failed_latency(reason: str) -> LatencySection:
+    """The latency section when the latency model refused (the reason says why)."""
     return LatencySection(
-        status="error" if status == "error" else "not available",
+        status="error",
         reason=reason,
         total_s=None,
         mode=None,
@@ -189,15 +189,13 @@ def _tile_xy(profile: HardwareProfile, local: int) -> tuple[int, int]:
     return profile.core_xy(local)
 
 
-def core_table(
-    placement: Placement, profile: HardwareProfile, counts: CountTable | None
-) -> CoreTable:
-    """Columns per used core: chip, tile, neurons, slices and (with counts) traffic."""
+def core_table(placement: Placement, profile: HardwareProfile, counts: CountTable) -> CoreTable:
+    """Columns per used core: chip, tile, neurons, slices and the executor's traffic."""
     neurons, slices = _core_loads(placement)
     pos = placement.positions
     cores = [int(c) for c in pos.core.tolist()]
     tiles = [_tile_xy(profile, int(v)) for v in pos.local.tolist()]
-    by_core = None if counts is None else [counts.by_core.get(c) for c in cores]
+    by_core = [counts.by_core.get(c) for c in cores]
     return CoreTable(
         core=cores,
         chip=[int(v) for v in pos.chip.tolist()],
@@ -205,15 +203,13 @@ def core_table(
         tile_y=[t[1] for t in tiles],
         neurons=[neurons.get(c, 0) for c in cores],
         slices=[slices.get(c, 0) for c in cores],
-        packets=None if by_core is None else [0 if c is None else c.packets for c in by_core],
-        synaptic_events=None
-        if by_core is None
-        else [0 if c is None else c.ac + c.mac_effective for c in by_core],
+        packets=[0 if c is None else c.packets for c in by_core],
+        synaptic_events=[0 if c is None else c.ac + c.mac_effective for c in by_core],
     )
 
 
 def placement_section(
-    placement: Placement, profile: HardwareProfile, counts: CountTable | None
+    placement: Placement, profile: HardwareProfile, counts: CountTable
 ) -> PlacementSection:
     """Cores, chips, host groups and traffic of a placement."""
     t = placement.traffic
