@@ -1,7 +1,8 @@
 """IR -> NIR -> IR on the traced tiny SAD graph: the spiking part round-trips exactly.
 
-The compiled tiny graph (DEFAULT_PIPELINE, BN folded) is exported whole; NIR takes the part it
-can express (the encoder's conv/LIF/residual blocks, one batch and clock) and cuts the rest.
+The compiled tiny graph (DEFAULT_PIPELINE, then DEPLOY_LOWERING: BN folded) is exported whole;
+NIR takes the part it can express (the encoder's conv/LIF/residual blocks, one batch and clock)
+and cuts the rest.
 The exported part, as an IR subgraph of the original, and the graph imported back from the
 NIR file must give the executor's outputs bit for bit on the model's own intermediate values.
 """
@@ -19,7 +20,7 @@ from sad_deploy.executor import run as execute
 from sad_deploy.export import ExportLog, export_nir, import_nir
 from sad_deploy.interpret import interpret
 from sad_deploy.ir import LIF, Graph, GraphInput, verify
-from sad_deploy.passes import DEFAULT_PIPELINE, eliminate_dead_code, run_passes
+from sad_deploy.passes import DEFAULT_PIPELINE, DEPLOY_LOWERING, eliminate_dead_code, run_passes
 from sad_deploy.pipeline.inputs import graph_inputs
 from sad_deploy.tracing import example_inputs, trace
 from tests.test_export_onnx_sad import Tiny, load_tiny
@@ -32,7 +33,8 @@ def tiny() -> Tiny:
 
 @pytest.fixture(scope="module")
 def graph(tiny: Tiny) -> Graph:
-    return run_passes(trace(tiny.model, example_inputs(tiny.model.cfg)), DEFAULT_PIPELINE)
+    traced = trace(tiny.model, example_inputs(tiny.model.cfg))
+    return run_passes(traced, (*DEFAULT_PIPELINE, *DEPLOY_LOWERING))
 
 
 def subgraph(graph: Graph, names: set[str], outputs: dict[str, str] | None = None) -> Graph:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -15,6 +16,7 @@ from sad_deploy.export import ExportReport, export_onnx, to_onnx
 from sad_deploy.interpret import interpret
 from sad_deploy.ir import (
     LIF,
+    BEVSplat,
     Graph,
     GraphBuilder,
     LIFMembrane,
@@ -81,17 +83,96 @@ def test_conv_bn_lif_matches_interpreter_with_identical_spikes() -> None:
     _assert_match(graph, got, ref)
 
 
-def test_every_op_graph_cuts_only_the_voxel_splat() -> None:
+def test_every_op_graph_exports_whole() -> None:
     graph = examples.every_op_graph()
     report, got, ref = _run_both(graph)
-    assert [(c.name, c.op_type) for c in report.cut] == [("splat", "BEVSplat")]
-    assert report.boundary_inputs == ["splat"]
-    assert set(report.boundary_outputs) == {"outer"}  # the lifted features the splat reads
-    for name in report.boundary_outputs:  # the values a host needs to compute the cut op
-        np.testing.assert_allclose(
-            got[name], _interpret(graph, _feeds(graph), [name])[f"%{name}"], rtol=1e-5, atol=1e-5
-        )
+    assert report.cut == [] and report.boundary_inputs == report.boundary_outputs == []
+    assert "left out: nothing" in report.summary()
     _assert_match(graph, got, ref)
+
+
+def _rotation_z(yaw: float) -> np.ndarray:
+    c, s = np.cos(yaw), np.sin(yaw)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def _splat_case(
+    b: int, s: int, n: int, pinhole: bool, seed: int = 3
+) -> tuple[Graph, dict[str, np.ndarray]]:
+    """One BEVSplat read straight from the inputs, and scenes for it (in the ONNX layout).
+
+    3 depths x 3 x 4 pixels per camera on an 8 x 8 grid of 1 m: the far depth falls outside
+    the grid, the near ones put many points in one voxel (the sums' order matters), and the
+    ego motions rotate, so frames are warped through cos/sin.
+    """
+    rng = np.random.default_rng(seed)
+    u, v = np.meshgrid(np.linspace(0.0, 7.0, 4), np.linspace(0.0, 5.0, 3), indexing="xy")
+    depth = np.array([1.5, 3.0, 6.5])[:, None, None]
+    frustum = np.stack(np.broadcast_arrays(u[None], v[None], depth), -1).astype(np.float32)
+    gb = GraphBuilder()
+    gb.param("frustum", frustum)
+    metas = {
+        "feats": (b * s * n, 3, 3, 3, 4),
+        "intrinsics": (b, s, n, 3, 3),
+        "extrinsics": (b, s, n, 4, 4),
+        "egomotion": (b, s, 6),
+    }
+    names = [gb.input(k, TensorMeta(v, "float32", "real")) for k, v in metas.items()]
+    bound = (-4.0, 4.0, 1.0)
+    op = BEVSplat(frustum="frustum", x_bound=bound, y_bound=bound, n_frames=s, n_cams=n)
+    gb.output("bev", gb.add("splat", op, names))
+    k = np.zeros((b, s, n, 3, 3))
+    k[..., 0, 0], k[..., 1, 1] = rng.uniform(3.0, 5.0, (2, b, s, n))
+    k[..., 0, 2], k[..., 1, 2], k[..., 2, 2] = 3.5, 2.5, 1.0
+    if not pinhole:  # skew and a full last row: Gauss-Jordan with real pivoting
+        k += rng.normal(0.0, 0.3, k.shape)
+    cam_axes = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
+    e = np.zeros((b, s, n, 4, 4))
+    e[..., :3, :3] = [_rotation_z(2 * np.pi * i / n) @ cam_axes for i in range(n)]
+    e[..., :3, 3], e[..., 3, 3] = rng.normal(0.0, 0.5, (b, s, n, 3)), 1.0
+    ego = np.concatenate([rng.normal(0.0, 1.0, (b, s, 3)), rng.normal(0.0, 0.2, (b, s, 3))], -1)
+    values = [rng.standard_normal(metas["feats"]), k, e, ego]
+    return gb.build(), {m: x.astype(np.float32)[None] for m, x in zip(metas, values, strict=True)}
+
+
+def _splat_outputs(graph: Graph, feeds: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    model, report = to_onnx(graph)
+    assert report.cut == []
+    sess = ort.InferenceSession(model.SerializeToString(), providers=["CPUExecutionProvider"])
+    (got,) = sess.run(["bev"], feeds)
+    ref = interpret(graph, {k: torch.from_numpy(v[0]) for k, v in feeds.items()})
+    return got[0], ref["bev"].numpy()
+
+
+@pytest.mark.parametrize(("b", "s", "n"), [(1, 1, 2), (2, 3, 3)])
+def test_bev_splat_on_pinhole_cameras_is_bitwise_the_kernel(b: int, s: int, n: int) -> None:
+    got, want = _splat_outputs(*_splat_case(b, s, n, pinhole=True))
+    filled = (want != 0).any(axis=2)  # (B, S, X, Y) voxels that received a point
+    assert 0 < filled.sum() < filled.size  # points inside the grid, and cells left empty
+    np.testing.assert_array_equal(got, want)
+
+
+def test_bev_splat_on_general_intrinsics_is_within_float_rounding() -> None:
+    """K^-1 of a general matrix may differ from MKL's in the last bit; the cells stay put."""
+    got, want = _splat_outputs(*_splat_case(2, 3, 3, pinhole=False))
+    assert (want != 0).any()
+    np.testing.assert_allclose(got, want, rtol=1e-6, atol=1e-6)
+
+
+def test_a_node_without_a_lowering_is_cut_and_named() -> None:
+    """A BEVSplat over two z cells has no lowering: the graph is cut around it."""
+    graph, _ = _splat_case(1, 1, 2, pinhole=True)
+    node = graph.nodes[0]
+    two_cells = replace(node, op=replace(node.op, z_bound=(-10.0, 10.0, 10.0)))
+    meta = TensorMeta((1, 1, 6, 8, 8), "float32", "real")
+    graph = graph.evolve(nodes=(replace(two_cells, meta=meta),))
+    model, report = to_onnx(graph)
+    assert [(c.name, c.op_type) for c in report.cut] == [("splat", "BEVSplat")]
+    assert "2 z cells" in report.cut[0].reason and report.boundary_inputs == ["splat"]
+    assert "left out 1 IR nodes:" in report.summary()
+    sess = ort.InferenceSession(model.SerializeToString(), providers=["CPUExecutionProvider"])
+    host = np.ones((1, *meta.shape), np.float32)  # what a host computes between two runs
+    np.testing.assert_array_equal(sess.run(["bev"], {"splat": host})[0], host)
 
 
 def _cost_graph(m: int = 64, t: int = 6) -> Graph:

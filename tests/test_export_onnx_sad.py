@@ -1,18 +1,20 @@
 """ONNX export of the whole traced tiny SAD graph (forward + planning, shipped weights and scene).
 
-onnxruntime runs the exported model; the one op ONNX does not express (BEVSplat, the voxel
-scatter) is cut and its value fed from the interpreter (which runs the torch model's own
-functions), and the values it reads are checked as model outputs. Two graphs: the compiled one
-(DEFAULT_PIPELINE, BN folded) and the value-preserving one (no folding; bitwise the torch
-model). Checks: teacher forced (each layer fed the interpreter's upstream spikes), every layer's
-own spike flips and all real outputs (1e-4 relative); end to end, spikes identical and outputs
-within 1e-4 of the interpreter and of the torch model, reported as an expected failure naming
-the first flipped layer when onnxruntime's Conv rounding (~1 ulp) flips a spike, because SAD
-amplifies any flip.
+Every node is lowered (BEVSplat too), so onnxruntime runs the whole model from the model inputs.
+Two graphs: the compiled one (DEFAULT_PIPELINE then DEPLOY_LOWERING, BN folded) and the
+value-preserving one (DEFAULT_PIPELINE alone, no folding; bitwise the torch model). Checks
+against the interpreter (which runs the torch model's own functions): teacher forced (each layer
+fed the interpreter's upstream spikes), every layer's own spike flips and all real outputs (1e-4
+relative); BEVSplat fed the interpreter's lifted features, its output bitwise and the spikes
+after it identical; end to end from the model inputs, the spikes before the splat identical, the
+splat within float rounding, and spikes identical and outputs within 1e-4 of the interpreter and
+of the torch model, reported as an expected failure naming the first flipped layer when
+onnxruntime's ~1 ulp rounding (Conv, Softmax) flips a spike, because SAD amplifies any flip.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -29,8 +31,8 @@ from sad_deploy.cli import app
 from sad_deploy.data.synthetic import Sample, collate, load_scene
 from sad_deploy.export import ExportReport, to_onnx
 from sad_deploy.interpret import interpret
-from sad_deploy.ir import Graph, GraphInput, NeuronOp
-from sad_deploy.passes import DEFAULT_PIPELINE, Pass, fold_batchnorm, run_passes
+from sad_deploy.ir import BEVSplat, Graph, GraphInput, NeuronOp
+from sad_deploy.passes import DEFAULT_PIPELINE, DEPLOY_LOWERING, Pass, run_passes
 from sad_deploy.pipeline.inputs import graph_inputs
 from sad_deploy.pipeline.model import load_model, resolve_model
 from sad_deploy.sad import SAD
@@ -40,8 +42,8 @@ from tests.test_trace import FORWARD_KEYS, torch_reference
 SPIKE_PREFIX = "spike:"
 """Output keys of the extra model outputs holding every spiking neuron's spikes."""
 
-# The one host op left to the host: the data-dependent voxel scatter of lift-splat.
-EXPECTED_CUTS = {"BEVSplat"}
+BEV = "bev:bev_splat"
+"""Output key of the extra model output holding the lift-splat's BEV features."""
 
 
 @dataclass(frozen=True)
@@ -55,9 +57,19 @@ class Run:
     interpreted: dict[str, torch.Tensor]
 
 
-def _with_spike_outputs(graph: Graph) -> Graph:
-    spiking = [n.name for n in graph if isinstance(n.op, NeuronOp) and n.meta.kind == "spike"]
-    return graph.evolve(outputs={**graph.outputs, **{SPIKE_PREFIX + n: n for n in spiking}})
+def _spiking(graph: Graph) -> list[str]:
+    return [n.name for n in graph if isinstance(n.op, NeuronOp) and n.meta.kind == "spike"]
+
+
+def _splat(graph: Graph) -> str:
+    (name,) = (n.name for n in graph if isinstance(n.op, BEVSplat))
+    return name
+
+
+def _with_probe_outputs(graph: Graph) -> Graph:
+    """Every spiking neuron's spikes and the BEV features as extra outputs."""
+    spikes = {SPIKE_PREFIX + n: n for n in _spiking(graph)}
+    return graph.evolve(outputs={**graph.outputs, **spikes, BEV: _splat(graph)})
 
 
 def _held(graph: Graph, name: str, value: torch.Tensor) -> np.ndarray:
@@ -89,38 +101,46 @@ def load_tiny() -> Tiny:
 
 
 FED = "fed:"
-"""Prefix of the model inputs that carry the interpreter's spikes in a teacher-forced export."""
+"""Prefix of the model inputs that carry the interpreter's values in a forced export."""
 
 
-def _teacher_forced(graph: Graph) -> Graph:
-    """Every reader of a spike tensor reads it from a model input (the spikes are still computed).
-
-    Fed the interpreter's spikes, each layer then sees the reference's upstream spikes, so a
-    flip measures that layer's own rounding instead of SAD's chaotic amplification of one.
-    """
-    spiking = [n.name for n in graph if isinstance(n.op, NeuronOp) and n.meta.kind == "spike"]
-    fed = set(spiking)
+def _forced(graph: Graph, values: Sequence[str]) -> Graph:
+    """Every reader of ``values`` reads them from model inputs (the values are still computed)."""
+    fed = set(values)
     nodes = tuple(
         replace(n, inputs=tuple(FED + v if v in fed else v for v in n.inputs)) for n in graph
     )
-    extra = tuple(GraphInput(FED + v, graph.meta(v)) for v in spiking)
+    extra = tuple(GraphInput(FED + v, graph.meta(v)) for v in values)
     return graph.evolve(nodes=nodes, inputs=(*graph.inputs, *extra))
 
 
-def build_run(tiny: Tiny, passes: tuple[Pass, ...], forced: bool = False) -> Run:
-    """Trace tiny, apply ``passes``, export, and run onnxruntime and the interpreter."""
+def _splat_features(graph: Graph) -> list[str]:
+    return [graph.node(_splat(graph)).inputs[0]]
+
+
+FORCED: dict[str, Callable[[Graph], list[str]]] = {
+    # Fed the interpreter's spikes, each layer sees the reference's upstream spikes, so a flip
+    # measures that layer's own rounding instead of SAD's chaotic amplification of one.
+    "spikes": _spiking,
+    # Fed the interpreter's lifted features, the splat sees the reference's inputs exactly.
+    "splat": _splat_features,
+}
+
+
+def build_run(tiny: Tiny, passes: tuple[Pass, ...], forced: str | None = None) -> Run:
+    """Trace tiny, apply ``passes``, export, and run onnxruntime and the interpreter.
+
+    ``forced`` names the values (``FORCED``) fed from the interpreter; none: the model inputs only.
+    """
     model, sample = tiny.model, tiny.sample
     graph = run_passes(trace(model, example_inputs(model.cfg)), passes)
     inputs = graph_inputs(graph, sample, model.cfg)
-    graph = _with_spike_outputs(graph)
-    onnx_model, report = to_onnx(_teacher_forced(graph) if forced else graph)
-    record = report.boundary_inputs + report.boundary_outputs
-    interpreted = interpret(graph, inputs, record=record)
+    graph = _with_probe_outputs(graph)
+    fed = FORCED[forced](graph) if forced else []
+    onnx_model, report = to_onnx(_forced(graph, fed))
+    interpreted = interpret(graph, inputs, record=fed)
     feeds = {k: _held(graph, k, v) for k, v in inputs.items() if k in report.inputs}
-    feeds.update({n: _held(graph, n, interpreted[f"%{n}"]) for n in report.boundary_inputs})
-    for key, value in graph.outputs.items():
-        if key.startswith(SPIKE_PREFIX) and FED + value in report.inputs:
-            feeds[FED + value] = _held(graph, value, interpreted[key])
+    feeds.update({FED + v: _held(graph, v, interpreted[f"%{v}"]) for v in fed})
     options = ort.SessionOptions()
     options.intra_op_num_threads = options.inter_op_num_threads = 1
     session = ort.InferenceSession(
@@ -142,14 +162,16 @@ def torch_ref(tiny: Tiny) -> dict[str, torch.Tensor]:
     return torch_reference(tiny.model, _scene_for_torch(collate([tiny.sample])))
 
 
-EXACT_PASSES = tuple(p for p in DEFAULT_PIPELINE if p is not fold_batchnorm)
+EXACT_PASSES = DEFAULT_PIPELINE
 """The value-preserving passes only: the interpreter equals the torch model bitwise on them."""
+COMPILED_PASSES = (*DEFAULT_PIPELINE, *DEPLOY_LOWERING)
+"""What `sad-deploy compile` runs: the default passes, then BN folded (``pipeline.lower``)."""
 
 
 @pytest.fixture(scope="module")
 def compiled(tiny: Tiny) -> Run:
-    """The graph `sad-deploy compile` maps: every pass of DEFAULT_PIPELINE, BN folded."""
-    return build_run(tiny, DEFAULT_PIPELINE)
+    """The graph `sad-deploy compile` maps: DEFAULT_PIPELINE, then BN folded."""
+    return build_run(tiny, COMPILED_PASSES)
 
 
 @pytest.fixture(scope="module")
@@ -159,12 +181,22 @@ def exact(tiny: Tiny) -> Run:
 
 @pytest.fixture(scope="module")
 def compiled_forced(tiny: Tiny) -> Run:
-    return build_run(tiny, DEFAULT_PIPELINE, forced=True)
+    return build_run(tiny, COMPILED_PASSES, forced="spikes")
 
 
 @pytest.fixture(scope="module")
 def exact_forced(tiny: Tiny) -> Run:
-    return build_run(tiny, EXACT_PASSES, forced=True)
+    return build_run(tiny, EXACT_PASSES, forced="spikes")
+
+
+@pytest.fixture(scope="module")
+def compiled_splat_fed(tiny: Tiny) -> Run:
+    return build_run(tiny, COMPILED_PASSES, forced="splat")
+
+
+@pytest.fixture(scope="module")
+def exact_splat_fed(tiny: Tiny) -> Run:
+    return build_run(tiny, EXACT_PASSES, forced="splat")
 
 
 def _relative_error(a: np.ndarray, b: np.ndarray) -> float:
@@ -189,10 +221,10 @@ def test_tiny_graph_exports_with_standard_ops_only(
 ) -> None:
     run = _pick(request, which)
     onnx.checker.check_model(run.model, full_check=True)
-    assert {c.op_type for c in run.report.cut} == EXPECTED_CUTS
-    assert len(run.report.cut) == len(EXPECTED_CUTS)
+    assert run.report.cut == []  # BEVSplat and TrajectoryCost included
+    assert run.report.boundary_inputs == run.report.boundary_outputs == []
     assert {n.domain for n in run.model.graph.node} <= {""}  # no custom-op domain
-    assert set(run.report.boundary_inputs) == {c.name for c in run.report.cut}
+    assert {"TopK", "CumSum", "ScatterElements"} <= {n.op_type for n in run.model.graph.node}
 
 
 def _spike_flips(run: Run) -> dict[str, int]:
@@ -209,16 +241,18 @@ def _xfail_on_a_flip(run: Run) -> None:
     """End to end, one flipped spike decorrelates SAD: report the first one instead of failing.
 
     onnxruntime's Conv accumulates in another order than torch's (~1 ulp on about a fifth of
-    the elements); a membrane that close to the threshold flips a spike and SAD's spiking
-    layers amplify it (test_teacher_forced_... bounds the flips each layer makes itself).
+    the elements), and so do its Softmax and Exp; a membrane that close to the threshold flips a
+    spike and SAD's spiking layers amplify it (test_teacher_forced_... bounds the flips each
+    layer makes itself).
     """
     flips = _spike_flips(run)
     first = next((name for name, n in flips.items() if n), None)
     if first is not None:
         pytest.xfail(
             f"first flipped spike layer {first} ({flips[first]} of "
-            f"{run.graph.meta(first).total_numel}), from ~1 ulp Conv "
-            "rounding (onnxruntime vs torch); amplified downstream"
+            f"{run.graph.meta(first).total_numel}; {sum(flips.values())} flips in all), from "
+            f"~1 ulp rounding (onnxruntime vs torch; BEV relative error {_bev_error(run):.1e}); "
+            "amplified downstream"
         )
 
 
@@ -246,9 +280,37 @@ def _assert_reals_match(run: Run) -> None:
         want = _held(graph, graph.outputs[key], run.interpreted[key])
         assert run.got[key].shape == want.shape and run.got[key].dtype == want.dtype, key
         assert _relative_error(run.got[key], want) <= 1e-4, key
-    for name in run.report.boundary_outputs:  # what a host reads to compute the cut op
-        want = _held(graph, name, run.interpreted[f"%{name}"])
-        assert _relative_error(run.got[name], want) <= 1e-4, name
+
+
+def _bev_error(run: Run) -> float:
+    want = _held(run.graph, run.graph.outputs[BEV], run.interpreted[BEV])
+    return _relative_error(run.got[BEV], want)
+
+
+def _upstream(graph: Graph, name: str) -> set[str]:
+    """The nodes ``name`` depends on."""
+    seen: set[str] = set()
+    todo = [name]
+    while todo:
+        for value in graph.node(todo.pop()).inputs:
+            if not graph.is_input(value) and value not in seen:
+                seen.add(value)
+                todo.append(value)
+    return seen
+
+
+@pytest.mark.slow
+@BOTH
+def test_splat_fed_the_same_features_is_bitwise_and_flips_no_spike(
+    request: pytest.FixtureRequest, which: str
+) -> None:
+    """The lowered BEVSplat in place: the interpreter's lifted features in, its BEV bits out."""
+    run = _pick(request, f"{which}_splat_fed")
+    want = _held(run.graph, run.graph.outputs[BEV], run.interpreted[BEV])
+    assert np.count_nonzero(want) > want.size // 4  # points land in the grid
+    np.testing.assert_array_equal(run.got[BEV], want)
+    _xfail_on_a_flip(run)
+    _assert_reals_match(run)
 
 
 @pytest.mark.slow
@@ -256,7 +318,13 @@ def _assert_reals_match(run: Run) -> None:
 def test_end_to_end_spikes_and_outputs_match_the_interpreter(
     request: pytest.FixtureRequest, which: str
 ) -> None:
+    """From the model inputs alone: nothing of the interpreter is fed."""
     run = _pick(request, which)
+    assert not any(name.startswith(FED) for name in run.report.inputs)
+    flips = _spike_flips(run)
+    before = _upstream(run.graph, _splat(run.graph))
+    assert {n: flips[n] for n in flips if n in before} == dict.fromkeys(before & set(flips), 0)
+    assert _bev_error(run) <= 1e-5  # the lifted features' ~1 ulp, summed per voxel
     _xfail_on_a_flip(run)
     _assert_reals_match(run)
 
@@ -288,7 +356,7 @@ def test_end_to_end_outputs_match_the_torch_model(
 @pytest.mark.parametrize(
     ("fmt", "left_out"),
     [
-        ("onnx", ["left out 1 IR nodes:", "BEVSplat x1: bev_splat"]),
+        ("onnx", ["left out: nothing"]),
         ("nir", ["BEVSplat x1: bev_splat", "Concat x", "(batch 18, 4 steps, dt=1.0)"]),
     ],
 )

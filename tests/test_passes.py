@@ -33,6 +33,7 @@ from sad_deploy.ir import (
 from sad_deploy.ir.examples import conv_bn_lif_graph, every_op_graph
 from sad_deploy.passes import (
     DEFAULT_PIPELINE,
+    DEPLOY_LOWERING,
     Pass,
     dedupe_repeat,
     eliminate_dead_code,
@@ -101,23 +102,34 @@ def test_each_default_pass_preserves_outputs(make: Callable[[], Graph], p: Pass)
     after = run_passes(graph, [p])
     report = differential(graph, after, inputs)
     assert not report.only_in_one
-    if p is fold_batchnorm:
-        # Folding rounds differently: report flips per spike layer, bound them.
-        print(f"\n{make.__name__} after fold_batchnorm:\n{report.format()}")
-        assert report.max_flip_fraction <= 0.05
-        assert report.max_rel_error < 1e-3
-    else:
-        assert report.identical, report.format()
+    assert report.identical, report.format()  # value-preserving: every spike, every bit
 
 
 def test_full_pipeline_on_every_op_graph() -> None:
     graph = every_op_graph()
     after = run_passes(graph)
-    assert not any(isinstance(n.op, BatchNorm) for n in after)
     assert after.node("conv1").meta.steps == 1 and after.node("conv1").inputs == ("image",)
     report = differential(graph, after, random_inputs(graph, seed=12, scale=2.0))
-    assert report.max_flip_fraction <= 0.05, report.format()
+    assert report.identical and not report.only_in_one, report.format()
     assert set(after.params) == {p for n in after for p in n.op.param_names()}
+    assert any(isinstance(n.op, BatchNorm) for n in after)  # folding is the lowering's job
+    lowered = run_passes(after, DEPLOY_LOWERING)
+    assert not any(isinstance(n.op, BatchNorm) for n in lowered)
+    assert set(lowered.params) == {p for n in lowered for p in n.op.param_names()}
+
+
+@pytest.mark.parametrize(
+    "make", [every_op_graph, conv_bn_lif_graph], ids=["every_op", "conv_bn_lif"]
+)
+def test_fold_batchnorm_flips_few_spikes(make: Callable[[], Graph]) -> None:
+    graph = make()
+    after = run_passes(graph, [fold_batchnorm])
+    report = differential(graph, after, random_inputs(graph, seed=11, scale=2.0))
+    assert not report.only_in_one
+    # Folding rounds differently: report flips per spike layer, bound them.
+    print(f"\n{make.__name__} after fold_batchnorm:\n{report.format()}")
+    assert report.max_flip_fraction <= 0.05
+    assert report.max_rel_error < 1e-3
 
 
 # fold_batchnorm ----------------------------------------------------------------------------

@@ -3,11 +3,12 @@
 The official channel widths, neurons, time axes and planner, on 64x128 images and a 32x32 BEV
 so that the torch model and the interpreter runs (one per pass that changes the graph) take
 about a minute on an idle CPU. The traced graph's interpreter must be the torch model; every
-value-preserving pass must keep every spike layer and every output bitwise. ``fold_batchnorm``
-changes float rounding: its spike flips are counted per layer and printed, and its real
-outputs and plan are held to the issue's bounds (1e-4 relative, 1e-4 m), recorded as an
-expected failure when SAD's chaotic spiking layers amplify the rounding beyond them (see
-tests/test_passes_sad.py).
+pass of ``DEFAULT_PIPELINE`` is value-preserving and must keep every spike layer and every
+output bitwise. The deployment lowering (``fold_batchnorm``, ``pipeline.lower``) changes float
+rounding: ``measure_fold`` counts its spike flips per layer (printed), and its worst layer,
+real outputs and plan are held to the issue's bounds (1e-4 of spikes, 1e-4 relative, 1e-4 m),
+recorded as an expected failure when SAD's chaotic spiking layers amplify the rounding beyond
+them (see tests/test_passes_sad.py).
 """
 
 from __future__ import annotations
@@ -16,15 +17,15 @@ import pytest
 import torch
 from torch import nn
 
-from sad_deploy.interpret import OutputComparison, compare_outputs, interpret
+from sad_deploy.interpret import compare_outputs, interpret
 from sad_deploy.ir import Graph, NeuronOp
-from sad_deploy.passes import DEFAULT_PIPELINE, fold_batchnorm, pass_name, run_passes
+from sad_deploy.passes import DEFAULT_PIPELINE, pass_name, run_passes
+from sad_deploy.pipeline.lower import lower, measure_fold
 from sad_deploy.sad import SAD, SADConfig, build_model
 from sad_deploy.tracing import trace
-from tests.test_trace import FORWARD_KEYS, assert_matches, graph_inputs, scene, torch_reference
+from tests.test_trace import assert_matches, graph_inputs, scene, torch_reference
 
 pytestmark = pytest.mark.slow
-Values = dict[str, torch.Tensor]
 
 
 def reduced_official_config() -> SADConfig:
@@ -60,28 +61,6 @@ def _spike_layers(before: Graph, after: Graph) -> list[str]:
     ]
 
 
-def _errors(got: Values, ref: Values) -> tuple[float, float]:
-    """(max relative error of the real outputs, max |final_traj| difference in m)."""
-    rel = max(
-        ((got[k] - ref[k]).abs().max() / ref[k].abs().max().clamp(min=1e-6)).item()
-        for k in (*FORWARD_KEYS, "costvolume")
-    )
-    return rel, (got["final_traj"] - ref["final_traj"]).abs().max().item()
-
-
-def _flip_table(report: OutputComparison, layers: list[str]) -> tuple[str, float]:
-    """The per-layer flip report of a pass, and the fraction of all spikes flipped."""
-    rows = [report[f"%{n}"] for n in layers]
-    flipped = [d for d in rows if d.flips]
-    total = sum(d.flips for d in rows) / max(sum(d.numel for d in rows), 1)
-    head = (
-        f"fold_batchnorm: {len(flipped)}/{len(rows)} spike layers flipped, {total:.2e} of all "
-        f"spikes, max per layer {report.max_flip_fraction:.2e}"
-    )
-    lines = [f"  {d.key}: {d.flips}/{d.numel} ({d.flip_fraction:.2e})" for d in flipped]
-    return "\n".join([head, *lines]), total
-
-
 def test_every_pass_on_the_reduced_official_model(reduced: SAD) -> None:
     s = scene(reduced)
     inputs = graph_inputs(reduced, s)
@@ -89,7 +68,6 @@ def test_every_pass_on_the_reduced_official_model(reduced: SAD) -> None:
     graph = trace(reduced, inputs)
     prev = interpret(graph, inputs, record=_spike_layers(graph, graph))
     assert_matches(prev, ref)  # the traced graph is the torch model
-    fold: tuple[float, float, float] | None = None
     for p in DEFAULT_PIPELINE:
         after = run_passes(graph, (p,))
         if after == graph:  # nothing to do on this graph (the same nodes and parameters)
@@ -100,20 +78,21 @@ def test_every_pass_on_the_reduced_official_model(reduced: SAD) -> None:
         kept = {k: v for k, v in prev.items() if k in got}
         report = compare_outputs(kept, got, graph)
         assert len(report.diffs) == len(got), (pass_name(p), report.only_in_one)
-        if p is fold_batchnorm:
-            table, _ = _flip_table(report, layers)
-            rel, traj = _errors(got, ref)
-            print(f"\n{table}\nreal outputs vs torch: {rel:.2e} relative; plan {traj:.2e} m")
-            fold = (report.max_flip_fraction, rel, traj)
-        else:  # value-preserving: every spike layer and output bitwise as before the pass
-            assert report.identical, f"{pass_name(p)}:\n{report.format()}"
-            if fold is None:  # before the fold, still the torch model's values
-                assert_matches(got, ref)
+        # value-preserving: every spike layer and output bitwise as before the pass
+        assert report.identical, f"{pass_name(p)}:\n{report.format()}"
+        assert_matches(got, ref)
         graph, prev = after, got
-    assert fold is not None and fold_batchnorm in DEFAULT_PIPELINE
-    flips, rel, traj = fold
-    if flips > 1e-4 or rel > 1e-4 or traj > 1e-4:
+    effect = measure_fold(graph, lower(graph), inputs)
+    print(f"\n{effect.format()}")
+    assert [x.node for x in effect.layers] == _spike_layers(graph, graph)
+    assert effect.batchnorms_folded > 0 and effect.spikes > 0
+    worst = effect.worst
+    flips = 0.0 if worst is None else worst.fraction
+    traj = effect.plan_l2_m
+    assert traj is not None
+    if flips > 1e-4 or effect.output_rel_error > 1e-4 or traj > 1e-4:
         pytest.xfail(
             f"fold_batchnorm: max {flips:.2e} of a layer's spikes flipped, real outputs "
-            f"{rel:.2e} relative, plan {traj:.2e} m (chaotic amplification of rounding)"
+            f"{effect.output_rel_error:.2e} relative, plan {traj:.2e} m (chaotic amplification "
+            "of rounding)"
         )

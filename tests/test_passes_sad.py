@@ -1,12 +1,15 @@
 """Differential test of the passes on the traced SAD graph (tiny): outputs stay the model's.
 
-Before and after each pass the interpreter's outputs must match the torch model: spike-driven
-outputs within 1e-4 relative, the plan within 1e-4 m. BN folding changes the float arithmetic
-(about 1e-7 relative per folded layer); SAD amplifies such differences chaotically (see
-official_ref_visible/README: 1 ulp of weight noise decorrelates the decoder), so that pass is
-checked by its per-layer flipped-spike fractions, which are printed. No fold can do better:
-the fold is computed in float64 and rounded once, and moving every conv weight by one ulp
-without folding flips as many spikes (``test_one_ulp_of_weight_noise_flips_as_many_spikes``).
+The traced graph's interpreter is the torch model bitwise, and every pass of
+``DEFAULT_PIPELINE`` is value-preserving: after each, every output and every spiking layer is
+bitwise what it was before. BN folding is not among them: it is the deployment lowering
+(``pipeline.lower``), which changes the float arithmetic (about 1e-7 relative per folded
+layer); SAD amplifies such differences chaotically (see official_ref_visible/README: 1 ulp of
+weight noise decorrelates the decoder), so the lowering is measured: its per-layer flipped
+spikes are counted (``measure_fold``, checked here against recorded interpreter runs) and
+printed. No fold can do better: the fold is computed in float64 and rounded once, and moving
+every conv weight by one ulp without folding flips as many spikes
+(``test_one_ulp_of_weight_noise_flips_as_many_spikes``).
 """
 
 from __future__ import annotations
@@ -19,7 +22,8 @@ from sad_deploy.interpret import compare_outputs, interpret
 from sad_deploy.ir import Conv2d, Graph, NeuronOp
 from sad_deploy.ir.builder import rewrite
 from sad_deploy.ir.tensor import to_numpy
-from sad_deploy.passes import DEFAULT_PIPELINE, fold_batchnorm, run_passes
+from sad_deploy.passes import DEFAULT_PIPELINE, fold_batchnorm, pass_name, run_passes
+from sad_deploy.pipeline.lower import lower, measure_fold
 from sad_deploy.sad import SAD
 from sad_deploy.tracing import trace
 from tests.test_trace import assert_matches, graph_inputs, scene, tiny, torch_reference
@@ -29,42 +33,61 @@ __all__ = ["tiny"]  # the module fixture, shared with test_trace
 
 
 def _spike_layers(graph: Graph) -> list[str]:
-    return [n.name for n in graph if isinstance(n.op, NeuronOp)]
+    return [n.name for n in graph if isinstance(n.op, NeuronOp) and n.meta.kind == "spike"]
 
 
-def test_every_value_preserving_pass_keeps_the_model_outputs(tiny: SAD) -> None:
+def _shared(before: Graph, after: Graph) -> list[str]:
+    """Spiking layers of ``before`` that ``after`` has with the same meta (comparable)."""
+    return [
+        n for n in _spike_layers(before) if (m := after.get(n)) and m.meta == before.node(n).meta
+    ]
+
+
+def test_every_default_pass_keeps_every_spike_and_output_bitwise(tiny: SAD) -> None:
     s = scene(tiny)
     inputs = graph_inputs(tiny, s)
     ref = torch_reference(tiny, s)
     graph = trace(tiny, inputs)
-    exact = [p for p in DEFAULT_PIPELINE if p is not fold_batchnorm]
-    for i in range(len(exact) + 1):
-        got = interpret(run_passes(graph, tuple(exact[:i])), inputs)
-        assert_matches(got, ref)
-        assert torch.equal(got["selected_traj"], ref["selected_traj"])
+    layers = _spike_layers(graph)
+    base = interpret(graph, inputs, record=layers)
+    assert_matches(base, ref)
+    for key, value in ref.items():  # the traced graph is the torch model, bit for bit
+        assert torch.equal(base[key], value), key
+    for p in DEFAULT_PIPELINE:
+        after = run_passes(graph, (p,))
+        kept = _shared(graph, after)
+        assert len(kept) == len(layers), (pass_name(p), sorted(set(layers) - set(kept)))
+        got = interpret(after, inputs, record=kept)
+        report = compare_outputs(base, got, graph)
+        assert not report.only_in_one and report.identical, f"{pass_name(p)}:\n{report.format()}"
+        graph, base = after, got
 
 
 def test_fold_batchnorm_flips_are_counted_per_layer(tiny: SAD) -> None:
-    s = scene(tiny)
-    inputs = graph_inputs(tiny, s)
-    graph = trace(tiny, inputs)
+    inputs = graph_inputs(tiny, scene(tiny))
+    graph = run_passes(trace(tiny, inputs))
+    lowered = lower(graph)
+    effect = measure_fold(graph, lowered, inputs)
+    print(f"\n{effect.format()}")
+    # The streamed count is the count of two recorded runs, layer by layer.
     layers = _spike_layers(graph)
-    base = interpret(graph, inputs, record=layers)
-    folded = run_passes(graph, (fold_batchnorm,))
-    got = interpret(folded, inputs, record=layers)
-    report = compare_outputs(base, got, graph)
-    flips = {n: report[f"%{n}"].flip_fraction for n in layers}
-    first = next((n for n in layers if flips[n] > 0), None)
-    print(
-        f"fold_batchnorm: first layer with a flip: {first}; max flip fraction "
-        f"{max(flips.values()):.3e}; layers above 1e-4: {sum(f > 1e-4 for f in flips.values())}"
+    report = compare_outputs(
+        interpret(graph, inputs, record=layers), interpret(lowered, inputs, record=layers), graph
     )
-    # The layers before the first folded BN see identical arithmetic.
-    assert flips[layers[0]] == 0.0
-    if max(flips.values()) > 1e-4:
+    assert [x.node for x in effect.layers] == layers
+    for x in effect.layers:
+        d = report[f"%{x.node}"]
+        assert (x.flipped, x.spikes) == (d.flips, d.numel), x.node
+    assert effect.output_rel_error == report.max_rel_error  # the recorded layers are spikes
+    assert effect.batchnorms_folded > 0
+    worst = effect.worst
+    assert worst is not None
+    assert worst.fraction == max(report[f"%{n}"].flip_fraction for n in layers)
+    if worst.fraction > 1e-4:
         pytest.xfail(
-            "BN folding's ~1e-7 float changes are amplified chaotically by SAD's spiking "
-            "layers beyond 1e-4 flipped spikes (printed above)"
+            f"BN folding's ~1e-7 float changes are amplified chaotically by SAD's spiking "
+            f"layers beyond 1e-4 flipped spikes: {worst.node} {worst.fraction:.2e} "
+            "(per-layer table printed above)"
         )
 
 

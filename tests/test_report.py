@@ -25,7 +25,9 @@ from sad_deploy.report.model import (
     EnergySection,
     GraphSummary,
     LatencySection,
+    LayerFlipRow,
     LayerRow,
+    LoweringSection,
     ModelInfo,
     PlacementSection,
     PlanSection,
@@ -76,6 +78,22 @@ def _report(warnings: list[str] | None = None) -> CompileReport:
             op_histogram={"Conv2d": 1, "LIF": 1},
             inputs={"x": [1, 2]},
             outputs=["y"],
+        ),
+        lowering=LoweringSection(
+            passes=["fold_batchnorm"],
+            batchnorms_folded=1,
+            spikes=1000,
+            flipped=3,
+            flip_fraction=0.003,
+            worst_layer="lif|1",
+            worst_layer_fraction=0.006,
+            output_rel_error=0.25,
+            worst_output="y",
+            plan_l2_m=None,
+            layers=[
+                LayerFlipRow(node="lif|1", spikes=500, flipped=3),
+                LayerFlipRow(node="lif2", spikes=500, flipped=0),
+            ],
         ),
         quantization=QuantizationSection(
             status="not available", reason="missing", summary={}, layer_errors={}
@@ -206,6 +224,26 @@ def test_markdown_shows_missing_numbers_as_missing_and_escapes_cells() -> None:
     assert "lif\\|1" in md
     assert "![Energy per plan: the four accountings](figures/energy.png)" in md
     assert "figures/mesh.png" not in md  # not rendered -> not linked
+
+
+def test_markdown_reports_the_lowering_flips_per_layer() -> None:
+    md = render_markdown(_report())
+    assert (
+        "Lowering (fold_batchnorm): 1 BatchNorms folded into the convs. Against the unfolded "
+        "float graph on the scene, end to end: 3 of 1,000 spikes flipped (3.00e-03); 1 of 2 "
+        "spiking layers flip, worst layer lif|1 (6.00e-03); real outputs up to 2.50e-01 "
+        "relative (y); plan moved n/a."
+    ) in md
+    assert "| lif\\|1 | 500 | 3 | 6.00e-03 |" in md
+    assert "| lif2 |" not in md  # only the layers that flip are tabled
+
+
+def test_a_report_without_a_lowering_section_still_loads_and_renders() -> None:
+    data = json.loads(_report().to_json())
+    del data["lowering"]  # written before the lowering was measured
+    old = CompileReport.model_validate(data)
+    assert old.lowering is None
+    assert "Lowering: not measured" in render_markdown(old)
 
 
 def test_html_embeds_every_figure_as_a_decodable_png() -> None:

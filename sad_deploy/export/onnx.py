@@ -5,11 +5,13 @@ Every op is lowered through the table ``ONNX_EXPORTERS`` (op type -> exporter). 
 model uses standard ONNX ops only. Tensors carry the time axis first: an IR value with
 per-step shape S and T steps is the ONNX tensor (T, *S).
 
-Ops with no table entry (BEVSplat, with its data-dependent voxel scatter) cut the graph: the
-cut node's value becomes a model input named after the node, and the values it reads become
-model outputs named after those values, so a host computes the cut op between two runs (or
-feeds recorded values). The report lists each cut. The ST-P3 TrajectoryCost is lowered by
-``onnx_cost``.
+Every op type of the IR has an entry (the host ops too: BEVSplat's voxel pooling in
+``onnx_splat``, the ST-P3 TrajectoryCost in ``onnx_cost``), so the tiny SAD graph exports
+whole. A node that ONNX cannot express (no entry, or an exporter that raises
+``ExportError``: BatchNorm on float64, Sub or Div of bools, BEVSplat over several z cells) cuts
+the graph: the cut node's value becomes a model input named after the node, and the values it
+reads become model outputs named after those values, so a host computes the cut op between two
+runs (or feeds recorded values). The report lists each cut with its reason.
 """
 
 from __future__ import annotations
@@ -21,12 +23,12 @@ import onnx
 from onnx import helper
 
 from sad_deploy.errors import ExportError
-from sad_deploy.export import onnx_cost, onnx_layout, onnx_nn
+from sad_deploy.export import onnx_cost, onnx_layout, onnx_nn, onnx_splat
 from sad_deploy.export.onnx_emit import ExportFn, OnnxEmitter, held_shape, value_info
 from sad_deploy.export.report import CutNode, ExportReport
 from sad_deploy.ir.graph import Graph, Node
 from sad_deploy.ir.ops_base import Op
-from sad_deploy.ir.ops_host import TrajectoryCost
+from sad_deploy.ir.ops_host import BEVSplat, TrajectoryCost
 from sad_deploy.ir.tensor import TensorMeta
 from sad_deploy.ir.verify import verify
 
@@ -34,6 +36,7 @@ from sad_deploy.ir.verify import verify
 ONNX_EXPORTERS: Mapping[type[Op], ExportFn] = {
     **onnx_nn.EXPORTERS,
     **onnx_layout.EXPORTERS,
+    BEVSplat: onnx_splat.bev_splat,
     TrajectoryCost: onnx_cost.trajectory_cost,
 }
 

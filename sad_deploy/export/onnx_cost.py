@@ -21,7 +21,7 @@ from sad_deploy.export.onnx_emit import OnnxEmitter, onnx_dtype
 from sad_deploy.ir.graph import Node
 from sad_deploy.ir.ops_host import TrajectoryCost
 from sad_deploy.ir.tensor import TensorMeta
-from sad_deploy.kernels.host import _cost_function
+from sad_deploy.kernels.host import cost_function
 from sad_deploy.sad import cost as sad_cost
 
 F32 = "float32"
@@ -32,7 +32,7 @@ class _Cost:
 
     def __init__(self, em: OnnxEmitter, op: TrajectoryCost, trajs: TensorMeta) -> None:
         self.em = em
-        self.fn = _cost_function(op)
+        self.fn = cost_function(op)
         self.b, self.m, self.t, _ = trajs.shape
         self.nx, self.ny = self.fn.safetycost.grid.nx, self.fn.safetycost.grid.ny
 

@@ -1,8 +1,7 @@
 """ONNX exporters of layout ops, time-axis ops and the host ops ONNX can express.
 
 Held layout (T, *S): per-step axis ``a`` is ONNX axis ``a + 1``; the time ops work on axis 0.
-BEVSplat has no entry (the exporter cuts the graph around it); TrajectoryCost is in
-``onnx_cost``.
+BEVSplat is in ``onnx_splat`` and TrajectoryCost in ``onnx_cost``.
 """
 
 from __future__ import annotations

@@ -4,7 +4,8 @@ BEVSplat calls ``liftsplat.frustum_to_ego`` and ``liftsplat.splat_sequence`` (wi
 so it returns the per-frame voxel sums; ``0 * y + x == x``), TemporalFusion repeats the model's
 ``fused = fused * discount + frame`` recursion from a zero start, EgoPoseChannels calls
 ``liftsplat.egomotion_channels`` and TrajectoryCost builds (and caches) the model's
-``cost.CostFunction``. Host ops take steps-1 tensors (held as (1, *shape)).
+``cost.CostFunction``. Host ops take steps-1 tensors (held as (1, *shape)). ``splat_grid`` and
+``cost_function`` are public: the ONNX exporter lowers the same model objects.
 """
 
 from __future__ import annotations
@@ -50,15 +51,15 @@ def _outer(op: OuterProduct, inputs: Inputs, params: Params) -> torch.Tensor:
 
 
 @functools.lru_cache(maxsize=64)
-def _bev_grid(op: BEVSplat) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """The model's (resolution, start, dimension) tensors for the op's bounds."""
+def splat_grid(op: BEVSplat) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The model's (resolution, start, dimension) tensors for the op's bounds (cached)."""
     lift = LiftConfig(x_bound=op.x_bound, y_bound=op.y_bound, z_bound=op.z_bound)
     return bev_parameters(lift)
 
 
 def _bev_splat(op: BEVSplat, inputs: Inputs, params: Params) -> torch.Tensor:
     feats, intrinsics, extrinsics, egomotion = (x[0] for x in inputs)
-    grid = _bev_grid(op)
+    grid = splat_grid(op)
     if int(grid[2][2]) != 1:
         raise UnsupportedOpError(
             f"BEVSplat with {int(grid[2][2])} z cells: the model's splat_sequence only "
@@ -93,7 +94,8 @@ def _ego_pose(op: EgoPoseChannels, inputs: Inputs, params: Params) -> torch.Tens
 
 
 @functools.lru_cache(maxsize=16)
-def _cost_function(op: TrajectoryCost) -> sad_cost.CostFunction:
+def cost_function(op: TrajectoryCost) -> sad_cost.CostFunction:
+    """The model's ``CostFunction`` the op evaluates (cached; its buffers are the cost maps)."""
     if op.dt != sad_cost.DT:
         raise UnsupportedOpError(
             f"TrajectoryCost dt={op.dt}: the model's cost terms use a fixed dt of "
@@ -125,7 +127,7 @@ def _mask(p: torch.Tensor, strict: bool) -> torch.Tensor:
 def _trajectory_cost(op: TrajectoryCost, inputs: Inputs, params: Params) -> torch.Tensor:
     """C_fc + sum_t C_fo of the model's CostFunction (the planner's selection total)."""
     trajs, volume, occupancy, divider, drivable, target = (x[0] for x in inputs)
-    fn = _cost_function(op)
+    fn = cost_function(op)
     cost_fc, cost_fo = fn(
         volume, trajs, occupancy, _mask(divider, True), _mask(drivable, False), target
     )

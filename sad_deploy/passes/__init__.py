@@ -1,15 +1,24 @@
 """Graph passes: pure ``Graph -> Graph`` functions, one per module, run in one explicit order.
 
 ``run_passes(graph, passes=DEFAULT_PIPELINE)`` verifies the input, runs each pass and verifies
-its result; an error names the pass. ``DEFAULT_PIPELINE`` order, and why:
+its result; an error names the pass.
+
+``DEFAULT_PIPELINE`` holds only value-preserving passes: on any input the interpreter gives
+bitwise the same outputs and the same spikes at every neuron before and after each of them, so
+the compiled float graph is the torch model's arithmetic exactly. Its order, and why:
 
 1. ``eliminate_dead_code``: do no work on values no output needs;
 2. ``fold_constants``: constant-only subgraphs become parameters before pattern passes look;
-3. ``fold_batchnorm``: conv -> BN becomes one conv (chips have no BN unit);
-4. ``dedupe_repeat``: the (now folded) first convs on the repeated image run once;
-5. ``eliminate_dead_code``: drop the Constants, RepeatTs and parameters the others orphaned;
-6. ``group_neurons``: annotate the neuron groups the partitioner maps onto cores (last: group
+3. ``dedupe_repeat``: the first convs (and their BatchNorms) on the repeated image run once;
+4. ``eliminate_dead_code``: drop the Constants, RepeatTs and parameters the others orphaned;
+5. ``group_neurons``: annotate the neuron groups the partitioner maps onto cores (last: group
    membership follows each value's readers, which the passes above change).
+
+``DEPLOY_LOWERING`` is what every chip needs on top: ``fold_batchnorm`` (chips have no BN
+unit). Folding rounds the weights once, which flips spikes downstream (SAD amplifies one ulp
+chaotically), so it is not a default pass: ``sad_deploy.pipeline.lower`` runs it as the
+compile's ``lower`` stage and measures the spikes it flips per layer for the report. The fold
+keeps the group annotation (the folded conv keeps its node), so no regrouping follows.
 """
 
 from __future__ import annotations
@@ -32,11 +41,13 @@ Pass: TypeAlias = Callable[[Graph], Graph]
 DEFAULT_PIPELINE: tuple[Pass, ...] = (
     eliminate_dead_code,
     fold_constants,
-    fold_batchnorm,
     dedupe_repeat,
     eliminate_dead_code,
     group_neurons,
 )
+
+DEPLOY_LOWERING: tuple[Pass, ...] = (fold_batchnorm,)
+"""Run after ``DEFAULT_PIPELINE`` to get the graph a chip executes (changes float rounding)."""
 
 
 def pass_name(p: Pass) -> str:
@@ -78,6 +89,7 @@ def run_passes(graph: Graph, passes: Sequence[Pass] = DEFAULT_PIPELINE) -> Graph
 
 __all__ = [
     "DEFAULT_PIPELINE",
+    "DEPLOY_LOWERING",
     "FOLDABLE",
     "PER_STEP_STATELESS",
     "Pass",

@@ -6,6 +6,8 @@ to the weight's dtype):
     W'[o] = W[o] * s[o]        b'[o] = (b[o] - running_mean[o]) * s[o] + beta[o]
 
 so BN(conv(x; W, b)) = conv(x; W', b') up to float rounding (spikes downstream may flip).
+That rounding is why it is a deployment lowering (``passes.DEPLOY_LOWERING``, run and measured
+by ``sad_deploy.pipeline.lower``) and not one of the value-preserving default passes.
 """
 
 from __future__ import annotations

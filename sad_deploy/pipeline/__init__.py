@@ -1,7 +1,7 @@
 """The one orchestration used by the CLI, the tests and the benchmarks.
 
 * `compile_model(CompileOptions, observer) -> CompileResult` runs every stage (trace, passes,
-  calibrate, quantize, partition, execute, estimate) and builds the `CompileReport`;
+  lower, calibrate, partition, quantize, execute, estimate) and builds the `CompileReport`;
 * `compile_to(options, out)` also writes the artifact directory atomically (`write_artifact`);
 * `open_artifact`, `rerender`, `run_artifact`, `graph_of` work on compiled artifacts;
 * `resolve_model`, `load_model`, `scene_for`: where a model and its scene come from.

@@ -1,10 +1,12 @@
 """`compile_model`: model + profile + scene -> graph, placement, outputs and a `CompileReport`.
 
-Stages, in order: load, trace, passes, calibrate (float reference run on the scene: firing
-rates for the partitioner), partition (before the slower quantizer, so that a model that does
-not fit fails fast), quantize, execute (the quantized graph: the profile's integers on integer
-chips, float on float ones), estimate. A `SadDeployError` from any stage propagates (the CLI
-prints it and exits 2).
+Stages, in order: load, trace, passes (value-preserving: the float graph stays bitwise the
+torch model), lower (BN folded into the convs, as every chip needs; the spikes this flips are
+measured on the scene and reported), calibrate (float reference run of the lowered graph on the
+scene: firing rates for the partitioner), partition (before the slower quantizer, so that a
+model that does not fit fails fast), quantize, execute (the quantized graph: the profile's
+integers on integer chips, float on float ones), estimate. A `SadDeployError` from any stage
+propagates (the CLI prints it and exits 2).
 """
 
 from __future__ import annotations
@@ -28,6 +30,7 @@ from sad_deploy.partition import Placement, partition
 from sad_deploy.passes import DEFAULT_PIPELINE, pass_name, run_passes
 from sad_deploy.pipeline.estimate import Estimates, estimate_plan, layer_rows
 from sad_deploy.pipeline.inputs import Calibration, calibrate, graph_inputs
+from sad_deploy.pipeline.lower import lower, lowering_names, measure_fold
 from sad_deploy.pipeline.model import (
     ModelSource,
     display_path,
@@ -37,10 +40,16 @@ from sad_deploy.pipeline.model import (
     scene_for,
     sha256_of,
 )
-from sad_deploy.pipeline.sections import graph_summary, placement_section, plan_section
+from sad_deploy.pipeline.sections import (
+    graph_summary,
+    lowering_section,
+    placement_section,
+    plan_section,
+)
 from sad_deploy.quantize import QuantizedGraph, QuantReport, quantization_report, quantize_graph
 from sad_deploy.report.model import (
     CompileReport,
+    LoweringSection,
     ModelInfo,
     ProfileInfo,
     QuantizationSection,
@@ -247,10 +256,10 @@ def compile_model(options: CompileOptions, observer: Observer | None = None) -> 
         traced = trace(ld.model, example_inputs(cfg))
     log.record("trace", "ok", f"{len(traced.nodes)} nodes")
     with log.stage("passes", "running graph passes"):
-        graph = run_passes(traced)
+        passed = run_passes(traced)
     log.record("passes", "ok", ", ".join(pass_name(p) for p in DEFAULT_PIPELINE))
+    graph, inputs, lowering = _lower(passed, ld, log)
     with log.stage("calibrate", "calibration run on the scene (reference interpreter)"):
-        inputs = graph_inputs(graph, ld.sample, cfg)
         calib = calibrate(graph, inputs)
     log.record("calibrate", "ok", f"firing rates of {len(calib.firing_rates)} neuron nodes")
     with log.stage("partition", f"partitioning onto {ld.profile.name}"):
@@ -274,7 +283,21 @@ def compile_model(options: CompileOptions, observer: Observer | None = None) -> 
     for err in est.errors:
         log.record("estimate", "error", err)
     ld = replace(ld, warnings=ld.warnings + est.warnings)
-    return _finish(options, ld, traced, graph, calib, quantized, quant, placement, result, est, log)
+    return _finish(
+        options, ld, traced, graph, lowering, calib, quantized, quant, placement, result, est, log
+    )
+
+
+def _lower(
+    passed: Graph, ld: _Loaded, log: StageLog
+) -> tuple[Graph, dict[str, torch.Tensor], LoweringSection]:
+    """The lowered graph, its inputs from the scene, and the lowering's measured effect."""
+    with log.stage("lower", "folding BatchNorm into the convs (float spikes compared)"):
+        graph = lower(passed)
+        inputs = graph_inputs(graph, ld.sample, ld.model.cfg)
+        effect = measure_fold(passed, graph, inputs)
+    log.record("lower", "ok", f"{', '.join(lowering_names())}: {effect.summary()}")
+    return graph, inputs, lowering_section(effect)
 
 
 def _finish(
@@ -282,6 +305,7 @@ def _finish(
     ld: _Loaded,
     traced: Graph,
     graph: Graph,
+    lowering: LoweringSection,
     calib: Calibration,
     quantized: QuantizedGraph,
     quant: QuantizationSection,
@@ -302,6 +326,7 @@ def _finish(
         warnings=warnings,
         stages=log.stages,
         graph=graph_summary(traced, graph, [pass_name(p) for p in DEFAULT_PIPELINE]),
+        lowering=lowering,
         quantization=quant,
         placement=placement_section(placement, ld.profile, counts),
         energy=est.energy,

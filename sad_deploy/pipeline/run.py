@@ -13,6 +13,7 @@ from sad_deploy.pipeline.artifact import CONFIG, open_artifact
 from sad_deploy.pipeline.compile import Silent, StageLog, execute_stage
 from sad_deploy.pipeline.estimate import estimate_plan
 from sad_deploy.pipeline.inputs import calibrate, graph_inputs
+from sad_deploy.pipeline.lower import lower
 from sad_deploy.pipeline.model import load_model, resolve_model, synthetic_scene
 from sad_deploy.pipeline.sections import plan_section
 from sad_deploy.report.model import CompileReport, EnergySection, LatencySection, PlanSection
@@ -77,9 +78,9 @@ def run_artifact(
 
 
 def graph_of(spec: str | Path | None) -> tuple[Graph, CompileReport | None]:
-    """The compiled graph of an artifact (with its report), or a model traced + passes."""
+    """The compiled graph of an artifact (with its report), or a model traced, passed, lowered."""
     if spec is not None and (Path(spec) / "artifact.json").is_file():
         a = open_artifact(spec)
         return a.graph(), a.report
     model = load_model(resolve_model(spec))
-    return run_passes(trace(model, example_inputs(model.cfg))), None
+    return lower(run_passes(trace(model, example_inputs(model.cfg)))), None

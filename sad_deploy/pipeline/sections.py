@@ -15,11 +15,14 @@ from sad_deploy.hwprofile import HardwareProfile
 from sad_deploy.ir import Graph
 from sad_deploy.latency import LatencyReport
 from sad_deploy.partition import Placement
+from sad_deploy.pipeline.lower import FoldEffect, lowering_names
 from sad_deploy.report.model import (
     Accounting,
     CoreTable,
     GraphSummary,
     LatencySection,
+    LayerFlipRow,
+    LoweringSection,
     PlacementSection,
     PlanSection,
     ProfileValue,
@@ -45,6 +48,26 @@ def graph_summary(traced: Graph, graph: Graph, passes: Sequence[str]) -> GraphSu
         op_histogram=dict(sorted(hist.items())),
         inputs={i.name: list(i.meta.shape) for i in graph.inputs},
         outputs=list(graph.outputs),
+    )
+
+
+def lowering_section(effect: FoldEffect) -> LoweringSection:
+    """The report's record of the lowering's measured effect."""
+    worst = effect.worst
+    return LoweringSection(
+        passes=lowering_names(),
+        batchnorms_folded=effect.batchnorms_folded,
+        spikes=effect.spikes,
+        flipped=effect.flipped,
+        flip_fraction=effect.fraction,
+        worst_layer=None if worst is None else worst.node,
+        worst_layer_fraction=0.0 if worst is None else worst.fraction,
+        output_rel_error=effect.output_rel_error,
+        worst_output=effect.worst_output,
+        plan_l2_m=effect.plan_l2_m,
+        layers=[
+            LayerFlipRow(node=x.node, spikes=x.spikes, flipped=x.flipped) for x in effect.layers
+        ],
     )
 
 

@@ -226,17 +226,51 @@ def _quantization(r: CompileReport) -> list[Block]:
     return [Heading(2, "Quantization"), Table(("item", "value"), rows)]
 
 
+def _lowering(r: CompileReport) -> list[Block]:
+    low = r.lowering
+    if low is None:
+        return [Para("Lowering: not measured (a report from before it was).")]
+    worst = (
+        f"worst layer {low.worst_layer} ({low.worst_layer_fraction:.2e})"
+        if low.worst_layer is not None
+        else "no layer flips"
+    )
+    plan = "n/a" if low.plan_l2_m is None else f"{low.plan_l2_m:.3g} m"
+    out = "" if low.worst_output is None else f" ({low.worst_output})"
+    flipped = tuple(x for x in low.layers if x.flipped)
+    blocks: list[Block] = [
+        Para(
+            f"Lowering ({', '.join(low.passes)}): {low.batchnorms_folded} BatchNorms folded into "
+            f"the convs. Against the unfolded float graph on the scene, end to end: "
+            f"{num(low.flipped)} of {num(low.spikes)} spikes flipped ({low.flip_fraction:.2e}); "
+            f"{len(flipped)} of {len(low.layers)} spiking layers flip, {worst}; real outputs up "
+            f"to {low.output_rel_error:.2e} relative{out}; plan moved {plan}."
+        )
+    ]
+    if flipped:
+        rows = tuple(
+            (x.node, num(x.spikes), num(x.flipped), f"{x.flipped / x.spikes:.2e}")
+            for x in flipped[:MAX_LAYER_ROWS]
+        )
+        blocks.append(Table(("layer", "spikes", "flipped by the fold", "fraction"), rows))
+    if len(flipped) > MAX_LAYER_ROWS:
+        blocks.append(Para(f"... {len(flipped) - MAX_LAYER_ROWS} more layers in report.json"))
+    return blocks
+
+
 def build_document(report: CompileReport) -> list[Block]:
     """Every block of the report, in reading order."""
     g = report.graph
     graph = Para(
-        f"IR: {g.nodes_traced} nodes traced, {g.nodes} after passes ({', '.join(g.passes)}); "
-        f"{num(g.param_values)} parameter values."
+        f"IR: {g.nodes_traced} nodes traced, {g.nodes} deployed after the value-preserving "
+        f"passes ({', '.join(g.passes)}) and the lowering; {num(g.param_values)} parameter "
+        "values."
     )
     return [
         *_header(report),
         Heading(2, "Graph"),
         graph,
+        *_lowering(report),
         *_energy(report),
         *_latency(report),
         *_placement(report),

@@ -60,13 +60,41 @@ class GraphSummary(_Model):
     """The IR after tracing and passes."""
 
     nodes_traced: int = Field(description="Nodes straight out of the tracer.")
-    nodes: int = Field(description="Nodes after the pass pipeline.")
-    passes: list[str] = Field(description="Passes run, in order.")
+    nodes: int = Field(description="Nodes of the deployed graph (passes, then the lowering).")
+    passes: list[str] = Field(description="Value-preserving passes run, in order.")
     params: int = Field(description="Parameter tensors.")
     param_values: int = Field(description="Parameter values (elements).")
     op_histogram: dict[str, int] = Field(description="Op type -> number of nodes.")
     inputs: dict[str, list[int]] = Field(description="Graph input -> per-step shape.")
     outputs: list[str] = Field(description="Graph output keys.")
+
+
+class LayerFlipRow(_Model):
+    """One spiking neuron node under the deployment lowering."""
+
+    node: str
+    spikes: int = Field(description="Spike elements of the node on the scene, all steps.")
+    flipped: int = Field(description="How many of them the lowering flipped.")
+
+
+class LoweringSection(_Model):
+    """The deployment lowering (BN folded into the convs) and the spikes it flipped.
+
+    Measured on the compile's scene: the float graph after the value-preserving passes and the
+    float lowered graph, each run end to end, every spiking neuron node compared.
+    """
+
+    passes: list[str] = Field(description="Lowering passes run after the default passes.")
+    batchnorms_folded: int
+    spikes: int = Field(description="Spike elements compared, all spiking layers.")
+    flipped: int = Field(description="Spikes that differ between the two runs.")
+    flip_fraction: float = Field(description="flipped / spikes.")
+    worst_layer: str | None = Field(description="Layer with the largest flipped fraction.")
+    worst_layer_fraction: float = Field(description="Its flipped fraction (0 if none flip).")
+    output_rel_error: float = Field(description="Largest relative error of a real output.")
+    worst_output: str | None = Field(description="The output with it (None: all identical).")
+    plan_l2_m: float | None = Field(description="Largest per-point shift of the plan [m].")
+    layers: list[LayerFlipRow] = Field(description="Every spiking neuron node, graph order.")
 
 
 class Accounting(_Model):
@@ -220,6 +248,9 @@ class CompileReport(_Model):
     warnings: list[str] = Field(description="Loud caveats (random weights, missing stages).")
     stages: list[StageRecord]
     graph: GraphSummary
+    lowering: LoweringSection | None = Field(
+        default=None, description="The deployment lowering's effect (None in older reports)."
+    )
     quantization: QuantizationSection
     placement: PlacementSection
     energy: EnergySection
