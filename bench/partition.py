@@ -7,22 +7,28 @@ Where a mapping cannot exist, the PartitionError is printed (it names layer, res
 and capacity). Rates: 0.1 spikes/neuron/step everywhere (no calibration run here). Groups
 whose fan-in exceeds a core's are split by input channels on chips with graded spikes; their
 partial sums (one graded packet per neuron, part and step) are part of the packets and
-spike x hops of both strategies.
+spike x hops of both strategies. ``--waste N`` lists the N layers whose cores (a shared
+core counted as a share per slice) most exceed their own lower bound (neurons or synapse
+memory over the per-core limit).
 
 Usage: .venv/bin/python bench/partition.py [--skip-official] [--skip-synthetic]
-       [--profiles loihi2,loihi1]
+       [--profiles loihi2,loihi1] [--waste N]
 """
 
 from __future__ import annotations
 
 import argparse
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
+
+import numpy as np
 
 from sad_deploy.errors import PartitionError
 from sad_deploy.hwprofile import load_profile
 from sad_deploy.ir import Graph
-from sad_deploy.partition import Placement, partition
+from sad_deploy.partition import Placement, find_groups, partition
+from sad_deploy.partition.resources import bits_per_synapse
+from sad_deploy.partition.split import core_limits, group_floor
 from sad_deploy.partition.synthetic import sad_shaped_graph
 
 
@@ -106,12 +112,36 @@ def _describe(tag: str, opt: Run, seq: Run, results: dict[str, str]) -> None:
         results[f"{key}_hops_cut"] = f"{dh:.3f}"
 
 
+def _waste(graph: Graph, profile: str, placement: Placement, top: int) -> None:
+    """Per layer: cores held (shared cores split evenly) minus the layer's own floor."""
+    prof = load_profile(profile)
+    groups = find_groups(graph).by_name()  # a table's view is multiplexed where so run
+    limits, bits = core_limits(prof), bits_per_synapse(prof)
+    share = np.zeros(placement.positions.core.max(initial=0) + 1)
+    held = {t.group: np.concatenate([t.cores, t.part_cores.ravel()]) for t in placement.slices}
+    for cores in held.values():
+        np.add.at(share, cores, 1.0)
+    rows = []
+    for t in placement.slices:
+        group = replace(groups[t.group], view=t.view)
+        floor = group_floor(graph, group, limits, bits, prof.core.conv_weight_sharing)
+        used = float((1.0 / share[held[t.group]]).sum())
+        rows.append((used - floor, used, floor, t))
+    print(f"    layers furthest above their own floor (total {sum(r[0] for r in rows):,.0f}):")
+    for extra, used, floor, t in sorted(rows, key=lambda r: -r[0])[:top]:
+        print(
+            f"      {extra:9,.0f} over  {used:10,.0f} cores vs floor {floor:10,.0f}  {t.group}"
+            f"  tile {t.tile} parts {t.parts}"
+        )
+
+
 def main() -> None:
     """Run the benchmark and print a RESULT line."""
     ap = argparse.ArgumentParser()
     ap.add_argument("--skip-official", action="store_true")
     ap.add_argument("--skip-synthetic", action="store_true")
     ap.add_argument("--profiles", default="loihi2,loihi1", help="comma-separated profiles")
+    ap.add_argument("--waste", type=int, default=0, help="list the N most wasteful layers")
     args = ap.parse_args()
     profiles = args.profiles.split(",")
     results: dict[str, str] = {}
@@ -127,6 +157,8 @@ def main() -> None:
                 _describe(
                     f"official_{prof}_mux (encoder images time-multiplexed)", opt, seq, results
                 )
+            if args.waste and opt.placement is not None:
+                _waste(graph, prof, opt.placement, args.waste)
     if not args.skip_synthetic:
         graph = sad_shaped_graph(stages=("bev",))
         print("\nSAD-shaped synthetic BEV trunk + decoder (70x200x200, 9 steps; not traced)")

@@ -13,7 +13,6 @@ from sad_deploy.ir import Graph, format_graph, load, save, verify
 from sad_deploy.ir.examples import conv_bn_lif_graph, every_op_graph
 from sad_deploy.partition import find_groups, partition
 from sad_deploy.partition.intervals import BACKWARD
-from sad_deploy.partition.intervals import GLUE as INTERVAL_GLUE
 from sad_deploy.partition.synthetic import sad_shaped_graph
 from sad_deploy.passes import DEFAULT_PIPELINE, group_neurons, run_passes
 from sad_deploy.passes.group_neurons import GLUE, is_grouped
@@ -95,7 +94,10 @@ def test_folding_after_grouping_keeps_the_annotation_valid() -> None:
 
 
 def test_glue_has_backward_interval_maps() -> None:
-    assert set(GLUE) == set(INTERVAL_GLUE) and set(GLUE) <= set(BACKWARD)
+    from sad_deploy.partition import mapper
+
+    assert mapper.GLUE is GLUE  # the partitioner routes spikes through the pass's own glue list
+    assert set(GLUE) <= set(BACKWARD)
 
 
 def test_partition_of_a_grouped_graph_is_that_of_the_ungrouped_one() -> None:

@@ -9,14 +9,17 @@
   (neurons, synapse memory with or without conv weight sharing, fan-in axons, fan-out edges,
   destination cores), screened with separable upper bounds (``resources``). On chips with
   graded spikes a tile can be split by input channels over several cores whose partial sums
-  go to the soma core (when one neuron's fan-in or synapses exceed a core, or to spare the
-  producers' fan-out); the extra cores and the partial-sum packets are counted.
+  go to the soma core (when one neuron's fan-in or synapses exceed a core, to spare the
+  producers' fan-out, or to fill memory-bound cores); the extra cores and the partial-sum
+  packets are counted, and every partial sum must fit the graded payload (``width``).
 * Reads (``reads``): exact per-axis read sets (a dilated kernel reads 9 positions, not its
   hull), used for fan-out edges and traffic.
-* Cores, chips, mesh (``place``, ``refine``): locality order, packing of small slices,
-  a (lambda-1) hypergraph chip partition (Mt-KaHyPar, else METIS), serpentine mesh order and
-  swap refinement; traffic (``hypergraph``) uses ``rates`` (spikes per neuron per step of each
-  neuron node), 0.1 where a group has none.
+* Cores (``pack``): locality order; a fan-out-bound slice rides on a core of a layer with
+  fan-out to spare (complementary pairs), small slices share consecutive cores.
+* Chips, mesh (``place``, ``refine``): a (lambda-1) hypergraph chip partition (Mt-KaHyPar,
+  else METIS), serpentine mesh order and swap refinement; traffic (``hypergraph``) uses
+  ``rates`` (spikes per neuron per step of each neuron node), 0.1 where a group has none.
+* ``bound.lower_bound``: cores any valid mapping needs (neurons, memory, fan-out edges).
 * ``check.check_placement``: an independent checker that enumerates connections per neuron.
 """
 

@@ -14,8 +14,9 @@ Input-channel splits (``SliceTable.parts`` > 1): part k of a tile holds, of each
 the part's range (ops not in ``splits`` stay whole on part 0, as do direct inputs); it holds
 one accumulator per neuron of the tile and sends each to the soma core (one fan-out edge per
 neuron). The soma core adds one input axon and one synapse per neuron and other part. The
-checker verifies that the ranges tile every op's channels, and that the chip has graded
-spikes to carry the partial sums.
+checker verifies that the ranges tile every op's channels, that the chip has graded spikes
+to carry the partial sums, and that they are wide enough for each part's worst partial sum
+(``_partial_widths``).
 
 Meant for test-sized graphs (it enumerates every synapse); ``max_slices`` samples.
 """
@@ -146,6 +147,35 @@ def _split_ranges(graph: Graph, t: SliceTable, bad: list[str]) -> list[dict[str,
     return ranges
 
 
+def _partial_widths(
+    graph: Graph, t: SliceTable, ranges: list[dict[str, tuple[int, int]]], profile: HardwareProfile
+) -> list[str]:
+    """Parts 1.. whose worst partial sum does not fit the signed graded payload.
+
+    A part's sum, in weight-mantissa units, is at most sum over its ops of channels * kernel
+    taps * max|w| * max|x| (x: 1 for spikes, 2^g - 1 for a g-bit graded input); it needs
+    bit_length + 1 bits.
+    """
+    num = profile.numerics
+    if num.format != "fixed" or num.weight_bits is None or profile.is_unconstrained:
+        return []
+    wb, gb = int(num.weight_bits.v), int(num.graded_spike_bits.v)
+    w_max = (1 << (wb - 1)) - 1 if num.weight_signed else (1 << wb) - 1
+    out = []
+    for k in range(1, t.parts):
+        bound = 0
+        for op, (lo, hi) in ranges[k].items():
+            node = graph.node(op)
+            w = graph.params[node.op.weight].shape  # type: ignore[attr-defined]
+            taps = int(np.prod(w[2:])) if isinstance(node.op, Conv2d) else 1
+            x_max = 1 if graph.meta(node.inputs[0]).kind == "spike" else (1 << gb) - 1
+            bound += (hi - lo) * taps * w_max * x_max
+        need = bound.bit_length() + 1
+        if need > gb:
+            out.append(f"{t.group}: part {k}'s partial sums need {need} bits > {gb} graded")
+    return out
+
+
 def _check_slice(
     graph: Graph,
     placement: Placement,
@@ -212,6 +242,8 @@ def check_placement(
         ranges = _split_ranges(graph, t, bad)
         if t.parts > 1 and not graded and not profile.is_unconstrained:
             bad.append(f"{t.group}: split into {t.parts} parts on a chip without graded spikes")
+        elif t.parts > 1:
+            bad.extend(_partial_widths(graph, t, ranges, profile))
         flats = range(len(t.cores))
         if max_slices is not None and len(t.cores) > max_slices:
             flats = range(0, len(t.cores), -(-len(t.cores) // max_slices))

@@ -160,7 +160,8 @@ def _linear(ctx: AxisCtx, lo: IntArray, hi: IntArray) -> Interval:
 
 BackwardFn = Callable[[AxisCtx, IntArray, IntArray], Interval]
 
-#: op type -> backward interval map, for linear per-step glue and synapse ops.
+#: op type -> backward interval map, for linear per-step glue (``passes.group_neurons.GLUE``,
+#: the one list of glue ops; a test checks this table maps every one) and synapse ops.
 BACKWARD: dict[type[Op], BackwardFn] = {
     BatchNorm: _elementwise,
     Affine: _elementwise,
@@ -174,9 +175,6 @@ BACKWARD: dict[type[Op], BackwardFn] = {
     Conv2d: _conv2d,
     Linear: _linear,
 }
-
-#: Glue ops: linear, per step, no weights of their own; folded into the dendrite of a core.
-GLUE: tuple[type[Op], ...] = (BatchNorm, Affine, Cast, Add, Sub, Pad, Slice, Concat, Upsample)
 
 
 def glue_taps(op: Op) -> int:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -12,19 +12,20 @@ from sad_deploy.errors import PartitionError
 from sad_deploy.hwprofile import HardwareProfile
 from sad_deploy.ir import Graph
 from sad_deploy.partition import errors as perr
-from sad_deploy.partition.choose import choose_tile
+from sad_deploy.partition.bound import lower_bound
+from sad_deploy.partition.choose import choose_tile, fewest_parts, psum_bits
 from sad_deploy.partition.groups import NeuronGroup, find_groups
 from sad_deploy.partition.hypergraph import pair_terms, traffic_costs
-from sad_deploy.partition.intervals import GLUE
-from sad_deploy.partition.place import (
-    SliceInfo,
-    chip_mesh_shape,
-    core_geometry,
-    packed_cores,
-    sequential_cores,
-)
+from sad_deploy.partition.pack import packed_cores
+from sad_deploy.partition.place import SliceInfo, chip_mesh_shape, core_geometry, sequential_cores
 from sad_deploy.partition.placement import CorePositions, Placement, SliceTable, Traffic
-from sad_deploy.partition.reads import consumer_masks, part_bounds, split_ops, synapse_channels
+from sad_deploy.partition.reads import (
+    consumer_masks,
+    max_parts,
+    part_bounds,
+    split_ops,
+    synapse_channels,
+)
 from sad_deploy.partition.refine import refine_chips, refine_swaps
 from sad_deploy.partition.resources import bits_per_synapse, group_resources
 from sad_deploy.partition.split import (
@@ -35,8 +36,11 @@ from sad_deploy.partition.split import (
     allowances,
     core_limits,
     make_tiling,
+    slice_bounds,
     tile_bounds,
 )
+from sad_deploy.partition.width import partial_sum_format, too_wide
+from sad_deploy.passes.group_neurons import GLUE
 
 DEFAULT_RATE = 0.1
 STRATEGIES = ("optimized", "sequential")
@@ -52,6 +56,8 @@ class Plan:
     bounds: dict[str, dict[str, float]]
     ctx: SplitContext
     coarse: frozenset[str] = frozenset()
+    #: per group, (soma slice, other part) bounds (``split.slice_bounds``)
+    slots: dict[str, tuple[dict[str, float], dict[str, float]]] = field(default_factory=dict)
 
 
 def _host_groups(
@@ -133,9 +139,11 @@ def _plan(
         consumers=consumers,
         graded=profile.accepts_graded_input and not profile.is_unconstrained,
         allowance=allowances(graph, found, host, limits, profile),
+        psum=partial_sum_format(profile),
     )
     tilings: dict[str, Tiling] = {}
     bounds: dict[str, dict[str, float]] = {}
+    slots: dict[str, tuple[dict[str, float], dict[str, float]]] = {}
     for group in reversed(found):
         if group.name in host:
             continue
@@ -145,12 +153,14 @@ def _plan(
             raise _no_fit(graph, group, ctx, profile, how)
         tile, parts = choice
         tilings[group.name] = make_tiling(group, tile, parts)
-        bounds[group.name] = tile_bounds(graph, group, tile, ctx, parts)
+        soma, partial = slice_bounds(graph, group, tile, ctx, parts)
+        slots[group.name] = (soma, partial)
+        bounds[group.name] = {r: max(soma[r], partial[r]) for r in RESOURCES}
         for src, m in consumer_masks(graph, group, tile, parts).items():
             if src not in host:
                 consumers.setdefault(src, []).append(Consumer(m))
     ordered = {g.name: tilings[g.name] for g in found if g.name in tilings}
-    return Plan(groups, host, ordered, bounds, ctx, coarse)
+    return Plan(groups, host, ordered, bounds, ctx, coarse, slots)
 
 
 def _no_fit(
@@ -160,7 +170,17 @@ def _no_fit(
     profile: HardwareProfile,
     strategy: str,
 ) -> Exception:
-    """A PartitionError, or (sequential fill, fan-out short) a request for coarser consumers."""
+    """A PartitionError, or (sequential fill, fan-out short) a request for coarser consumers.
+
+    A group that a split would fit but whose partial sums no split keeps within the graded
+    spikes gets the width error (bits needed with the most parts, bits available).
+    """
+    resource_only = fewest_parts(graph, group, ctx, check_width=False)
+    if resource_only is not None and fewest_parts(graph, group, ctx) is None:
+        top = max_parts(graph, group)
+        synapses = [t.value for t in group.terms if t.kind == "synapse"]
+        bits = psum_bits(graph, group, ctx, top)
+        return too_wide(synapses[0], group.where(), bits, top, ctx.psum, profile.name)
     one = tile_bounds(graph, group, (1, 1, 1, 1), ctx)
     lims = {r: ctx.limits.get(r) for r in RESOURCES}
     over = {r for r in RESOURCES if one[r] > lims[r]}
@@ -217,23 +237,6 @@ def _allowed_chips(profile: HardwareProfile, chips: int | None) -> float:
     return float(max_chips.v) if max_chips is not None else math.inf
 
 
-def lower_bound(graph: Graph, plan: Plan) -> int:
-    """max(total neurons / neurons per core, least synapse memory / memory per core)."""
-    lim = plan.ctx.limits
-    neurons = sum(plan.groups[n].neurons for n in plan.tilings)
-    bits = 0.0
-    for name in plan.tilings:
-        g = plan.groups[name]
-        whole = (1, g.view[1], g.view[2], g.view[3])
-        bits += group_resources(graph, g, whole, plan.ctx.bits, plan.ctx.sharing).syn_bits.total()
-    lb = 1
-    if math.isfinite(lim.neurons):
-        lb = max(lb, math.ceil(neurons / lim.neurons))
-    if math.isfinite(lim.syn_bits):
-        lb = max(lb, math.ceil(bits / lim.syn_bits))
-    return lb if plan.tilings else 0
-
-
 def _node_groups(graph: Graph, plan: Plan) -> tuple[dict[str, str], tuple[str, ...]]:
     node_group: dict[str, str] = {}
     for name in plan.tilings:
@@ -274,7 +277,7 @@ def _host_traffic(
 
 def _assign(plan: Plan, strategy: str) -> dict[str, np.ndarray]:
     infos = [
-        SliceInfo(name, i, t.grid, t.tile, plan.groups[name].view, plan.bounds[name], t.parts)
+        SliceInfo(name, i, t.grid, t.tile, plan.groups[name].view, *plan.slots[name], t.parts)
         for i, (name, t) in enumerate(plan.tilings.items())
     ]
     if strategy == "sequential":
@@ -362,7 +365,7 @@ def partition(
         traffic=traffic,
         cores_used=len(used),
         chips_used=int(np.count_nonzero(np.bincount(positions.chip))) if len(used) else 0,
-        core_lower_bound=lower_bound(graph, plan),
+        core_lower_bound=lower_bound(graph, plan.groups, plan.tilings, plan.ctx),
         cores_per_chip=per_chip,
         chip_shape=shape,
         default_rate=default_rate,

@@ -4,14 +4,12 @@
   slice per core, consecutive core numbers (filling chip 0 first), tiles of the mesh in
   index order. This is the PACMAN/Lava-style baseline.
 * ``optimized``:
-  1. slices are ordered by locality: image, Morton code of the tile centre in normalised
-     (H, W) coordinates (conv stacks keep layers spatially aligned), layer, channel tile,
-     input-channel part (the parts of a split tile sit next to each other);
-  2. consecutive slices share a core while the summed per-slice bounds fit (small layers);
-  3. cores go to chips: either cut in locality order, or by a (lambda-1) hypergraph partition
+  1. slices go onto cores in locality order, sharing cores where their summed per-slice
+     bounds fit (complementary pairs and small layers; ``pack``);
+  2. cores go to chips: either cut in locality order, or by a (lambda-1) hypergraph partition
      of coarse core blocks (Mt-KaHyPar if installed, else METIS on the weighted graph), the
      cut with fewer rate-weighted chip crossings wins;
-  4. on each chip, cores follow a serpentine path over the tiles; chips of a grown system
+  3. on each chip, cores follow a serpentine path over the tiles; chips of a grown system
      follow a serpentine path over the chip mesh; small systems get a swap refinement that
      minimises rate-weighted spike x hops.
 """
@@ -31,7 +29,11 @@ Serp = list[tuple[int, ...]]
 
 @dataclass(frozen=True, slots=True)
 class SliceInfo:
-    """Locality key inputs of one group's tiles and its per-tile bounds."""
+    """Locality key inputs of one group's tiles and its per-slice bounds.
+
+    ``bounds`` holds for the soma slice of every tile (the only slice when unsplit),
+    ``part_bounds`` for its other input-channel parts.
+    """
 
     name: str
     order: int
@@ -39,35 +41,8 @@ class SliceInfo:
     tile: tuple[int, int, int, int]
     view: tuple[int, int, int, int]
     bounds: Mapping[str, float]
+    part_bounds: Mapping[str, float]
     parts: int = 1
-
-
-def _morton(h: np.ndarray, w: np.ndarray, bits: int = 10) -> np.ndarray:
-    code = np.zeros_like(h, dtype=np.int64)
-    for b in range(bits):
-        code |= ((h >> b) & 1) << (2 * b + 1)
-        code |= ((w >> b) & 1) << (2 * b)
-    return code
-
-
-def _tile_keys(info: SliceInfo) -> np.ndarray:
-    """(image, morton, layer, channel tile, part, slice) sort keys of every slice of a group."""
-    n, c, h, w = np.meshgrid(*(np.arange(g) for g in info.grid), indexing="ij")
-    scale = 1 << 10
-    hc = ((h * info.tile[2] + np.minimum((h + 1) * info.tile[2], info.view[2])) * scale) // (
-        2 * info.view[2]
-    )
-    wc = ((w * info.tile[3] + np.minimum((w + 1) * info.tile[3], info.view[3])) * scale) // (
-        2 * info.view[3]
-    )
-    code = _morton(np.minimum(hc, scale - 1), np.minimum(wc, scale - 1))
-    flat = np.arange(math.prod(info.grid)).reshape(info.grid)
-    cols = [n, code, np.full_like(n, info.order), c, flat]
-    base = np.stack([x.ravel() for x in cols], axis=1)
-    k = info.parts
-    rows = np.repeat(base, k, axis=0)
-    part = np.tile(np.arange(k), len(base))
-    return np.column_stack([rows[:, :4], part, rows[:, 4] * k + part])
 
 
 def sequential_cores(infos: list[SliceInfo]) -> dict[str, np.ndarray]:
@@ -79,49 +54,6 @@ def sequential_cores(infos: list[SliceInfo]) -> dict[str, np.ndarray]:
         out[info.name] = np.arange(nxt, nxt + count, dtype=np.int64)
         nxt += count
     return out
-
-
-def packed_cores(infos: list[SliceInfo], limits: Mapping[str, float]) -> dict[str, np.ndarray]:
-    """Slices in locality order; consecutive ones share a core while their bounds fit."""
-    if not infos:
-        return {}
-    keys, owner = [], []
-    for gi, info in enumerate(infos):
-        k = _tile_keys(info)
-        keys.append(k)
-        owner.append(np.full(len(k), gi))
-    allk = np.concatenate(keys)
-    own = np.concatenate(owner)
-    order = np.lexsort(allk[:, ::-1].T)
-    names = list(limits)
-    need = np.array([[info.bounds[r] for r in names] for info in infos])
-    cap = np.array([limits[r] for r in names])
-    small = np.asarray((need <= cap / 2).all(axis=1), dtype=bool)
-    g_of = own[order]
-    new = np.ones(len(order), dtype=bool)
-    used = np.zeros(len(names))
-    prev = -2
-    for pos in np.nonzero(small[g_of])[0].tolist():
-        g = int(g_of[pos])
-        if pos == prev + 1 and (used + need[g] <= cap).all():
-            new[pos] = False
-            used = used + need[g]
-        else:
-            used = need[g].copy()
-        prev = pos
-    core_of = np.cumsum(new) - 1
-    result: dict[str, np.ndarray] = {}
-    inverse = np.empty(len(order), dtype=np.int64)
-    inverse[order] = core_of
-    start = 0
-    for gi, info in enumerate(infos):
-        count = len(keys[gi])
-        flat = allk[start : start + count, -1]
-        arr = np.empty(count, dtype=np.int64)
-        arr[flat] = inverse[start : start + count]
-        result[info.name] = arr
-        start += count
-    return result
 
 
 def serpentine(shape: tuple[int, ...]) -> Serp:

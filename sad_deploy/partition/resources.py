@@ -235,12 +235,16 @@ def group_resources(
     bits: int,
     sharing: bool,
     parts: int = 1,
+    box: Box | None = None,
 ) -> GroupResources:
     """Neurons, synapses, synapse bits and fan-in of every tile of ``group`` cut by ``tile``.
 
     With ``parts`` > 1 the values bound every input-channel part of a tile (module docstring).
+    ``box`` replaces the tiles by any per-axis intervals (every value is elementwise along
+    each axis, so the tiles of several tilings can be evaluated at once).
     """
-    box = grid_box(group.view, tile)
+    if box is None:
+        box = grid_box(group.view, tile)
     neuron_f: Factors = (lengths(box[0]), lengths(box[1]), lengths(box[2]), lengths(box[3]))
     syn: list[tuple[float, Factors]] = []
     mem: list[tuple[float, Factors]] = []

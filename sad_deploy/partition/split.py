@@ -22,7 +22,14 @@ from sad_deploy.hwprofile import HardwareProfile
 from sad_deploy.ir import Graph
 from sad_deploy.partition.groups import NeuronGroup
 from sad_deploy.partition.reads import Masks
-from sad_deploy.partition.resources import bits_per_synapse, group_resources
+from sad_deploy.partition.resources import (
+    Box,
+    bits_per_synapse,
+    grid_box,
+    group_resources,
+    tile_intervals,
+)
+from sad_deploy.partition.width import PartialSumFormat
 
 RESOURCES = ("neurons", "syn_bits", "fanin", "fanout", "dests")
 
@@ -106,7 +113,21 @@ def _terms_of(
     ctx: SplitContext,
     parts: int = 1,
 ) -> dict[str, list[tuple[float, tuple[np.ndarray, ...]]]]:
-    res = group_resources(graph, group, tile, ctx.bits, ctx.sharing, parts)
+    box = grid_box(group.view, tile)
+    return _terms_box(graph, group, box, [[t] for t in tile], ctx, parts)
+
+
+def _terms_box(
+    graph: Graph,
+    group: NeuronGroup,
+    box: Box,
+    cuts: list[list[int]],
+    ctx: SplitContext,
+    parts: int,
+) -> dict[str, list[tuple[float, tuple[np.ndarray, ...]]]]:
+    """Resource terms of the tiles in ``box``: per axis, the tiles of each size in
+    ``cuts[axis]`` one after another (every resource is elementwise along each axis)."""
+    res = group_resources(graph, group, (1, 1, 1, 1), ctx.bits, ctx.sharing, parts, box=box)
     out: dict[str, list[tuple[float, tuple[np.ndarray, ...]]]] = {
         "neurons": list(res.neurons.terms),
         "syn_bits": list(res.syn_bits.terms),
@@ -122,9 +143,9 @@ def _terms_of(
             out["in_packets"].append((rate, tuple(cnt)))
             out["in_pairs"].append((1.0, tuple(cnt)))
     for cons in ctx.consumers.get(group.name, []):
-        pairs = [_out_factors(cons, a, group.view[a], tile[a]) for a in range(4)]
-        out["fanout"].append((1.0, tuple(p for p, _ in pairs)))
-        out["dests"].append((1.0, tuple(c for _, c in pairs)))
+        pairs = [[_out_factors(cons, a, group.view[a], t) for t in cuts[a]] for a in range(4)]
+        out["fanout"].append((1.0, tuple(np.concatenate([p for p, _ in f]) for f in pairs)))
+        out["dests"].append((1.0, tuple(np.concatenate([c for _, c in f]) for f in pairs)))
     return out
 
 
@@ -141,6 +162,8 @@ class SplitContext:
     graded: bool = False
     #: per producer group, the cores it needs anyway (neurons, memory) over its consumers
     allowance: Mapping[str, float] = field(default_factory=dict)
+    #: the graded payload that must carry an input-channel split's partial sums
+    psum: PartialSumFormat = field(default_factory=lambda: PartialSumFormat(None))
 
 
 def axis_stats(
@@ -151,23 +174,28 @@ def axis_stats(
     ctx: SplitContext,
     parts: int = 1,
 ) -> AxisStats:
-    """Factor maxima and sums along ``axis`` for each candidate tile size (others whole)."""
-    per: list[dict[str, list[tuple[float, tuple[np.ndarray, ...]]]]] = []
-    for t in sizes:
-        tile = list(group.view)
-        tile[0] = 1
-        tile[axis] = t
-        per.append(_terms_of(graph, group, (tile[0], tile[1], tile[2], tile[3]), ctx, parts))
+    """Factor maxima and sums along ``axis`` for each candidate tile size (others whole).
+
+    All candidates are evaluated at once: their tiles are concatenated along ``axis``.
+    """
+    cuts = [[group.view[a]] for a in range(4)]
+    cuts[0] = [1]
+    cuts[axis] = list(sizes)
+    ivs = [tile_intervals(group.view[axis], t) for t in sizes]
+    starts = np.cumsum([0] + [len(lo) for lo, _ in ivs[:-1]])
+    box = list(grid_box(group.view, tuple(c[0] for c in cuts)))
+    box[axis] = (np.concatenate([lo for lo, _ in ivs]), np.concatenate([hi for _, hi in ivs]))
+    terms = _terms_box(graph, group, (box[0], box[1], box[2], box[3]), cuts, ctx, parts)
     maxes, sums, scales = {}, {}, {}
-    for name in per[0]:
-        n_terms = len(per[0][name])
-        maxes[name] = np.array(
-            [[float(p[name][k][1][axis].max(initial=0)) for p in per] for k in range(n_terms)]
-        ).reshape(n_terms, len(sizes))
-        sums[name] = np.array(
-            [[float(p[name][k][1][axis].sum()) for p in per] for k in range(n_terms)]
-        ).reshape(n_terms, len(sizes))
-        scales[name] = np.array([per[0][name][k][0] for k in range(n_terms)], dtype=np.float64)
+    for name, got in terms.items():
+        rows = [np.asarray(f[axis], dtype=np.float64) for _, f in got]
+        maxes[name] = np.array([np.maximum.reduceat(r, starts) for r in rows]).reshape(
+            len(rows), len(sizes)
+        )
+        sums[name] = np.array([np.add.reduceat(r, starts) for r in rows]).reshape(
+            len(rows), len(sizes)
+        )
+        scales[name] = np.array([sc for sc, _ in got], dtype=np.float64)
     return AxisStats(sizes, maxes, sums, scales)
 
 
@@ -213,6 +241,29 @@ def make_tiling(group: NeuronGroup, tile: tuple[int, int, int, int], parts: int 
     return Tiling(group.name, tile, (grid[0], grid[1], grid[2], grid[3]), parts)
 
 
+def slice_bounds(
+    graph: Graph,
+    group: NeuronGroup,
+    tile: tuple[int, int, int, int],
+    ctx: SplitContext,
+    parts: int = 1,
+) -> tuple[dict[str, float], dict[str, float]]:
+    """Upper bounds on each resource of the largest soma slice and the largest other part.
+
+    The soma part spikes to the group's consumers; a partial part sends one edge per neuron,
+    to the soma's core (its memory and fan-in are at most the soma's, which holds the
+    partial-sum synapses and the direct inputs besides its share). Equal when unsplit.
+    """
+    terms = _terms_of(graph, group, tile, ctx, parts)
+    soma = {
+        name: float(sum(s * math.prod(float(x.max(initial=0)) for x in f) for s, f in terms[name]))
+        for name in RESOURCES
+    }
+    if parts == 1:
+        return soma, soma
+    return soma, dict(soma, fanout=soma["neurons"], dests=1.0)
+
+
 def tile_bounds(
     graph: Graph,
     group: NeuronGroup,
@@ -221,15 +272,8 @@ def tile_bounds(
     parts: int = 1,
 ) -> dict[str, float]:
     """Upper bounds on each resource of the largest slice of one tiling (all parts)."""
-    terms = _terms_of(graph, group, tile, ctx, parts)
-    out = {
-        name: float(sum(s * math.prod(float(x.max(initial=0)) for x in f) for s, f in terms[name]))
-        for name in RESOURCES
-    }
-    if parts > 1:  # a partial part: one edge per neuron, to the soma's core
-        out["fanout"] = max(out["fanout"], out["neurons"])
-        out["dests"] = max(out["dests"], 1.0)
-    return out
+    soma, partial = slice_bounds(graph, group, tile, ctx, parts)
+    return {r: max(soma[r], partial[r]) for r in RESOURCES}
 
 
 def fits(bounds: Mapping[str, float], limits: Limits) -> bool:
@@ -254,8 +298,14 @@ def allowances(
     for g in found:
         if g.name in host or not readers.get(g.name):
             continue
-        whole = (1, g.view[1], g.view[2], g.view[3])
-        mem = group_resources(graph, g, whole, bits, sharing).syn_bits.total()
-        need = max(g.neurons / limits.neurons, mem / limits.syn_bits)
-        out[g.name] = need / readers[g.name]
+        out[g.name] = group_floor(graph, g, limits, bits, sharing) / readers[g.name]
     return out
+
+
+def group_floor(
+    graph: Graph, group: NeuronGroup, limits: Limits, bits: int, sharing: bool
+) -> float:
+    """Cores a group needs on any mapping: max(neurons, least synapse memory) over limits."""
+    whole = (1, group.view[1], group.view[2], group.view[3])
+    mem = group_resources(graph, group, whole, bits, sharing).syn_bits.total()
+    return max(group.neurons / limits.neurons, mem / limits.syn_bits)
