@@ -11,6 +11,9 @@ Per sample it measures (mean L2 over the 6 future points, metres):
   own occupancy and map (evaluation); ``final``: the SGRU-refined plan (evaluation);
   ``refine_oracle``: the SGRU refinement of the oracle candidate (what ``final`` would be if
   the selection were perfect);
+* ``select_target_volume`` / ``select_zero_volume``: the argmin with the gt occupancy and map
+  and, instead of the model's volume, the cost-volume training target (radius 4 m) / a zero
+  volume: what a perfectly learned volume could give, and what the hand-written terms alone do;
 * ``cost_volume_in_range``: the fraction of future cost-volume cells inside (0, 1), the only
   range in which the clamped volume term of the cost changes (and passes a gradient);
   ``volume_at_gt``: the mean raw volume at the cells where the cost reads the gt points (the
@@ -36,6 +39,7 @@ from sad_deploy.sad.cost import CostFunction
 from sad_deploy.sad.model import SAD
 from sad_deploy.sad.planning import split_hd_map
 from sad_deploy.train.cache import CachedDataset, scene_config_for
+from sad_deploy.train.losses import cost_volume_target
 from sad_deploy.train.schedule import (
     Batch,
     forward_batch,
@@ -94,11 +98,20 @@ def diagnose_sample(model: SAD, batch: Batch) -> dict[str, float]:
             *args, gt_occupancy(batch, p), hd_gt.float(), commands, target
         )
     future = volume[:, p:]
+    cells, cell_size = gt_cost_cells(model, batch)
+    shape = (int(future.shape[-2]), int(future.shape[-1]))
+    ideal = cost_volume_target(cells, shape, cell_size, 4.0)
+    with torch.no_grad():
+        ideal_plan, zero_plan = (
+            model.planning.plan(
+                cam, trajs[:, :, 1:], v, gt_occupancy(batch, p), hd_gt.float(), commands, target
+            )
+            for v in (ideal, torch.zeros_like(ideal))
+        )
     oracle = oracle_candidates(model, batch)
     with torch.no_grad():
         refined_oracle = model.planning.refine(oracle, pred.h0, target)
-    cells = gt_cost_cells(model, batch)[0][0]
-    at_gt = future[0, torch.arange(len(cells)), cells[:, 0], cells[:, 1]]
+    at_gt = future[0, torch.arange(cells.shape[1]), cells[0, :, 0], cells[0, :, 1]]
     inputs = (future, occupancy, hd, target)
     chosen = cost_terms(model.planning.cost_function, pred.selected_traj, inputs)
     best = cost_terms(model.planning.cost_function, oracle, inputs)
@@ -106,6 +119,8 @@ def diagnose_sample(model: SAD, batch: Batch) -> dict[str, float]:
         "oracle": _mean_l2(oracle, gt[:, 1:]),
         "select_gt_inputs": _mean_l2(with_gt.selected_traj, gt[:, 1:]),
         "select_pred": _mean_l2(pred.selected_traj, gt[:, 1:]),
+        "select_target_volume": _mean_l2(ideal_plan.selected_traj, gt[:, 1:]),
+        "select_zero_volume": _mean_l2(zero_plan.selected_traj, gt[:, 1:]),
         "final": _mean_l2(pred.final_traj, gt[:, 1:]),
         "refine_oracle": _mean_l2(refined_oracle, gt[:, 1:]),
         "cost_volume_in_range": float(((future > 0) & (future < 1)).float().mean()),

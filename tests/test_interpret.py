@@ -265,7 +265,7 @@ def test_trajectory_cost_and_select_match_cost_function() -> None:
     }
     out = interpret(g, ins)
     fn = sad_cost.CostFunction(
-        bev_grid.BevGrid.from_bounds(bound, bound), bev_grid.EgoBox(), sad_cost.CostWeights()
+        bev_grid.BevGrid(bound, bound), bev_grid.EgoBox(), sad_cost.CostWeights()
     )
     hd_map = ins["hd"]
     fc, fo = fn(

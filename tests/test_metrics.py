@@ -6,8 +6,8 @@ import pytest
 import torch
 
 from sad_deploy.errors import DataError
+from sad_deploy.sad.bev_grid import BevGrid
 from sad_deploy.train.metrics import (
-    BevGrid,
     EgoBox,
     IntersectionOverUnion,
     PanopticMetric,
@@ -253,7 +253,7 @@ def test_planning_metric_shape_checks() -> None:
 def test_footprint_matches_an_independent_point_in_polygon(grid: BevGrid, ego: EgoBox) -> None:
     from matplotlib.path import Path
 
-    (bx0, bx1), (dx0, dx1) = grid.first_centre, grid.resolution
+    (bx0, bx1), (dx0, dx1) = grid.first_centre, grid.step
     fwd = [-ego.length / 2 + ego.rear_offset, ego.length / 2 + ego.rear_offset]
     lat = [-ego.width / 2, ego.width / 2]
     corners = [

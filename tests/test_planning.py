@@ -268,7 +268,7 @@ def brute_force_divider(
     trajs: torch.Tensor, divider: torch.Tensor, dx: torch.Tensor
 ) -> torch.Tensor:
     """The official per-divider-cell distance, materialised (small inputs only)."""
-    grid = BevGrid.from_bounds((-24.0, 24.0, 0.5), (-24.0, 24.0, 0.5))
+    grid = BevGrid((-24.0, 24.0, 0.5), (-24.0, 24.0, 0.5))
     term = LaneDividerCost(grid, CostWeights())
     yi, xi = term.discretize(trajs)
     yx = torch.stack([yi, xi], dim=-1)[0]
@@ -286,7 +286,7 @@ def test_lane_divider_window_equals_all_cells_search(density: float) -> None:
     on = torch.rand(1, 96, 96, generator=gen) < density
     logits[:, 1] += torch.where(on, 5.0, -5.0)
     trajs = (torch.rand(1, 300, 6, 2, generator=gen) - 0.5) * 60  # some points off the grid
-    grid = BevGrid.from_bounds(BOUND, BOUND)
+    grid = BevGrid(BOUND, BOUND)
     term = LaneDividerCost(grid, CostWeights())
     expected = brute_force_divider(trajs, binary_map(logits, strict=True), term.dx)
     assert torch.equal(term(trajs, logits), expected)
@@ -294,7 +294,7 @@ def test_lane_divider_window_equals_all_cells_search(density: float) -> None:
 
 def test_lane_divider_on_a_200_grid_stays_small() -> None:
     bound = (-50.0, 50.0, 0.5)
-    term = LaneDividerCost(BevGrid.from_bounds(bound, bound), CostWeights())
+    term = LaneDividerCost(BevGrid(bound, bound), CostWeights())
     logits = torch.zeros(1, 2, 200, 200)
     logits[:, 1, ::7] = 4.0  # a divider on every 7th row: ~5,700 cells
     trajs = (torch.rand(1, 1800, 6, 2, generator=torch.Generator().manual_seed(3)) - 0.5) * 40

@@ -137,7 +137,7 @@ def test_box_centre_projects_onto_its_pixel_and_bev_cell() -> None:
         # Cell i spans x0 + i*dx +- dx/2, i.e. [lower + i*dx, lower + (i+1)*dx).
         i = int((dx - TINY.x_bound[0]) // TINY.x_bound[2])
         j = int((dy - TINY.y_bound[0]) // TINY.y_bound[2])
-        assert abs(grid.x0 + i * grid.dx - dx) <= grid.dx / 2
+        assert abs(grid.first_centre[0] + i * grid.step[0] - dx) <= grid.step[0] / 2
         label = "segmentation" if scene.agents.kind[k] == VEHICLE else "pedestrian"
         assert sample[label][S - 1, 0, i, j] == 1  # type: ignore[index]
     assert sample["instance"][S - 1, 36, 24] == 1  # type: ignore[index]
@@ -168,7 +168,7 @@ def test_generated_vehicles_seen_where_they_project_unless_occluded() -> None:
                     assert np.hypot(*(occluder[:2] - cam_pos[:2])) < np.hypot(
                         *(centre[0, :2] - cam_pos[:2])
                     )
-            i, j = grid.cell_of(local[k, 0], local[k, 1])
+            i, j = grid.cell_round_half_up(local[k, 0], local[k, 1])
             if 0 <= i < grid.nx and 0 <= j < grid.ny:
                 assert sample["segmentation"][p, 0, i, j] == 1  # type: ignore[index]
     assert direct >= 3
@@ -313,7 +313,7 @@ def test_config_validation() -> None:
     with pytest.raises(ConfigError, match="unknown camera"):
         build_rig(("CAM_TOP",), TINY.image_geometry())
     official = SceneConfig.official()
-    assert official.bev_grid().nx == 200 and official.bev_grid().x0 == -49.75
+    assert official.bev_grid().nx == 200 and official.bev_grid().first_centre[0] == -49.75
     k = build_rig(("CAM_FRONT",), official.image_geometry()).intrinsics[0]
     assert k[1, 2] == pytest.approx(450 * 0.3 - 46) and k[0, 2] == pytest.approx(800 * 0.3)
 

@@ -12,6 +12,7 @@ import torch
 from safetensors.torch import load_file
 
 from sad_deploy.data.synthetic import collate
+from sad_deploy.denormals import flushed_denormals
 from sad_deploy.errors import ConfigError
 from sad_deploy.sad import SADConfig, build_model
 from sad_deploy.train.cache import CachedDataset, scene_config_for
@@ -32,8 +33,12 @@ from sad_deploy.train.schedule import (
 )
 from sad_deploy.train.trainer import Run, epoch_order, init_weights, train
 
-# Decaying LIF membranes produce denormal floats, which run ~100x slower on CPU.
-torch.set_flush_denormal(True)
+
+@pytest.fixture(autouse=True)
+def flushed() -> Iterator[None]:
+    """Decaying membranes produce denormals, ~100x slower; scoped, as hypothesis needs them."""
+    with flushed_denormals():
+        yield
 
 
 def small_config() -> SADConfig:

@@ -9,6 +9,7 @@ import pytest
 import torch
 
 from sad_deploy.data.synthetic import collate
+from sad_deploy.denormals import flushed_denormals
 from sad_deploy.errors import ConfigError, DataError
 from sad_deploy.sad import build_model
 from sad_deploy.train.cache import CachedDataset, scene_config_for
@@ -24,7 +25,11 @@ from sad_deploy.train.schedule import (
 from sad_deploy.train.trainer import init_weights
 from tests.test_train import small_config
 
-torch.set_flush_denormal(True)
+
+@pytest.fixture(autouse=True)
+def flushed() -> Iterator[None]:
+    with flushed_denormals():  # denormals are ~100x slower; scoped, as hypothesis needs them
+        yield
 
 
 @pytest.fixture(autouse=True)

@@ -17,8 +17,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from sad_deploy.data.geometry import BevGrid
 from sad_deploy.data.scene import PEDESTRIAN, VEHICLE, Scene
+from sad_deploy.sad.bev_grid import BevGrid
 
 
 def to_present_frame(scene: Scene, poses: np.ndarray) -> np.ndarray:
@@ -38,7 +38,7 @@ def rasterise_boxes(grid: BevGrid, size: np.ndarray, poses: np.ndarray) -> np.nd
     inside = (np.abs(c * dx + s * dy) <= size[:, 0, None, None] / 2) & (
         np.abs(-s * dx + c * dy) <= size[:, 1, None, None] / 2
     )
-    ci, cj = grid.cell_of(poses[:, 0], poses[:, 1])
+    ci, cj = grid.cell_round_half_up(poses[:, 0], poses[:, 1])
     ok = (ci >= 0) & (ci < grid.nx) & (cj >= 0) & (cj < grid.ny)
     inside[np.flatnonzero(ok), ci[ok], cj[ok]] = True
     return inside
@@ -53,7 +53,7 @@ def object_labels(scene: Scene, grid: BevGrid, n_frames: int) -> dict[str, np.nd
     if len(agents) == 0:
         return {"segmentation": seg, "pedestrian": ped, "instance": instance}
     local = to_present_frame(scene, agents.poses[:n_frames])  # (T, K, 3)
-    reach = 0.5 * np.hypot(grid.nx * grid.dx, grid.ny * grid.dy) + 10.0
+    reach = 0.5 * np.hypot(grid.nx * grid.step[0], grid.ny * grid.step[1]) + 10.0
     near = np.flatnonzero(np.any(np.hypot(local[..., 0], local[..., 1]) < reach, axis=0))
     masks = np.stack(
         [rasterise_boxes(grid, agents.size[near], local[t, near]) for t in range(n_frames)]
@@ -109,7 +109,7 @@ def hd_map(scene: Scene, grid: BevGrid) -> np.ndarray:
     _, road_d = scene.road.to_road(x0 + c * gx - s * gy, y0 + s * gx + c * gy)
     drivable = np.abs(road_d) <= scene.road.half_width
     offsets, _ = scene.road.dividers()
-    half_cell = 0.5 * max(grid.dx, grid.dy)
+    half_cell = 0.5 * max(grid.step)
     divider = np.zeros_like(drivable)
     for offset in offsets:
         divider |= np.abs(road_d - offset) < half_cell

@@ -38,7 +38,6 @@ from sad_deploy.data.nuscenes_geometry import (
     yaw_of,
 )
 from sad_deploy.data.nuscenes_labels import (
-    BevGrid,
     ProjectSampler,
     TrajectorySampler,
     bev_labels,
@@ -48,6 +47,7 @@ from sad_deploy.data.nuscenes_labels import (
 from sad_deploy.data.nuscenes_map import MapLayers, MapRaster, load_map
 from sad_deploy.data.nuscenes_tables import CAN_BLACKLIST, NuScenesTables, Record, load_can_messages
 from sad_deploy.errors import ConfigError, DataError
+from sad_deploy.sad.bev_grid import BevGrid
 
 if TYPE_CHECKING:
     from sad_deploy.sad.config import SADConfig
@@ -104,6 +104,7 @@ class NuScenesConfig:
             raise ConfigError(
                 f"x_bound {self.x_bound} and y_bound {self.y_bound} must be equal and centred on 0"
             )
+        BevGrid(self.x_bound, self.y_bound)  # refuses bounds that are not whole cells
 
     @classmethod
     def from_sad_config(cls, cfg: SADConfig, **overrides: Any) -> NuScenesConfig:
@@ -130,10 +131,7 @@ class NuScenesConfig:
     @property
     def grid(self) -> BevGrid:
         """The BEV label grid."""
-        (x0, x1, dx), (y0, y1, dy) = self.x_bound, self.y_bound
-        return BevGrid(
-            lower=(x0, y0), res=(dx, dy), shape=(int((x1 - x0) / dx), int((y1 - y0) / dy))
-        )
+        return BevGrid(self.x_bound, self.y_bound)
 
 
 class NuScenesDataset(torch.utils.data.Dataset[dict[str, Any]]):

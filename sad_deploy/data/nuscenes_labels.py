@@ -16,6 +16,7 @@ from sad_deploy.data.nuscenes_geometry import (
 from sad_deploy.data.nuscenes_raster import fill_polygon
 from sad_deploy.data.nuscenes_tables import CanMessages, NuScenesTables, Record
 from sad_deploy.data.sampler import sample_trajectories as sample_candidates
+from sad_deploy.sad.bev_grid import BevGrid
 
 SAMPLE_INTERVAL_S = 0.5
 WHEELBASE_TERM_M = 2.588  # the official curvature: kappa = 2 * steering / 2.588
@@ -50,24 +51,6 @@ class ProjectSampler:
     ) -> np.ndarray:
         """Delegate to `sad_deploy.data.sampler.sample_trajectories`."""
         return sample_candidates(self.rng, v0, kappa, n_samples, n_steps, dt)
-
-
-@dataclass(frozen=True)
-class BevGrid:
-    """BEV cells: x forward rows, y left columns; pixel index = round((p - lower) / res)."""
-
-    lower: tuple[float, float]
-    res: tuple[float, float]
-    shape: tuple[int, int]
-
-    def pixels(self, xy: np.ndarray) -> np.ndarray:
-        """(N, 2) metres -> (N, 2) (col = y index, row = x index) int32, for the polygon fill."""
-        # The official code adds res/2 to the cell-centre start, i.e. divides from the lower edge.
-        centre0 = np.asarray(self.lower, np.float32) + np.asarray(self.res, np.float32) / 2
-        idx = np.round(
-            (xy - centre0 + np.asarray(self.res, np.float32) / 2) / np.asarray(self.res, np.float32)
-        )
-        return idx.astype(np.int32)[:, ::-1].copy()
 
 
 def box_footprint(ann: Record, flat_from_world: np.ndarray) -> np.ndarray:
@@ -121,7 +104,7 @@ def bev_labels(
             targets = ((out.pedestrian, 1),)
         else:
             continue
-        pix = grid.pixels(box_footprint(ann, flat_from_world))
+        pix = grid.nuscenes_pixels(box_footprint(ann, flat_from_world))
         for canvas, value in targets:
             fill_polygon(canvas, pix, value)
     return out

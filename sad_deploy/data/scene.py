@@ -15,9 +15,9 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from sad_deploy.data.camera import RIG, ImageGeometry
-from sad_deploy.data.geometry import BevGrid
 from sad_deploy.data.render import Look, sample_look
 from sad_deploy.errors import ConfigError
+from sad_deploy.sad.bev_grid import BevGrid
 
 if TYPE_CHECKING:
     from sad_deploy.sad.config import SADConfig
@@ -117,7 +117,7 @@ class SceneConfig:
 
     def bev_grid(self) -> BevGrid:
         """The BEV label grid (x forward, y left)."""
-        return BevGrid.from_bounds(self.x_bound, self.y_bound)
+        return BevGrid(self.x_bound, self.y_bound)
 
 
 VEHICLE, PEDESTRIAN = 0, 1

@@ -111,7 +111,7 @@ def cost_function(op: TrajectoryCost) -> sad_cost.CostFunction:
         volume=op.volume,
         rule=op.rule,
     )
-    grid = bev_grid.BevGrid.from_bounds(op.x_bound, op.y_bound)
+    grid = bev_grid.BevGrid(op.x_bound, op.y_bound)
     return sad_cost.CostFunction(grid, bev_grid.EgoBox(op.ego_length, op.ego_width), weights)
 
 

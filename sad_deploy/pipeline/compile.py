@@ -22,6 +22,7 @@ import torch
 
 from sad_deploy import __version__
 from sad_deploy.data.synthetic import Sample
+from sad_deploy.denormals import flushed_denormals
 from sad_deploy.errors import SadDeployError
 from sad_deploy.executor import RunResult, run
 from sad_deploy.hwprofile import HardwareProfile, load_profile
@@ -238,6 +239,9 @@ def _load(options: CompileOptions) -> _Loaded:
     return _Loaded(source, model, profile, fallback, sample, scene, tuple(warnings))
 
 
+# Decaying membranes reach denormal floats, ~100x slower on CPU; flushing them changes no spike
+# (the trainer and the evaluator do the same).
+@flushed_denormals()
 def compile_model(options: CompileOptions, observer: Observer | None = None) -> CompileResult:
     """Run every stage on ``options``; see the module docstring.
 
@@ -245,9 +249,6 @@ def compile_model(options: CompileOptions, observer: Observer | None = None) -> 
         SadDeployError: a bad model, weights, profile or scene; a model that does not fit the
             profile (PartitionError).
     """
-    # Decaying membranes reach denormal floats, ~100x slower on CPU; flushing them changes no
-    # spike (the trainer and the evaluator do the same).
-    torch.set_flush_denormal(True)
     log = StageLog(observer or Silent())
     with log.stage("load", "loading model, profile and scene"):
         ld = _load(options)

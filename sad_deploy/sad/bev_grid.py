@@ -1,15 +1,28 @@
-"""BEV-grid geometry of the planner: the grid from the LIFT bounds and the ego-box footprint.
+"""The BEV grid from the LIFT bounds, shared by the model, the data pipeline and the metrics.
 
-Cells follow the official cost code: cell (i, j) has its centre at bx + (i, j) * dx, and
-polygons are rasterised with skimage.draw.polygon's even-odd rule (re-implemented here).
+Cell (i, j) has its centre at ``first_centre + (i, j) * step``: i along x (forward, rows), j
+along y (left, columns), as the official ``gen_dx_bx`` lays it out (``bx`` = first centre,
+``dx`` = step). Points go to cells by one of three conventions, each a method named after it
+because a reference computes it that way and the labels / costs must match it bit for bit:
+truncation toward zero (the official cost and metric code, ``.long()``), round half up (the
+synthetic labels) and float32 ``np.round`` from the lower edge (the official nuScenes
+rasteriser). The model's cost terms truncate on their own float32 ``dx`` / ``bx`` buffers
+(checkpoint state, see `sad_deploy.sad.cost.GridTerm`), which equal this grid's values.
+
+The module also holds the planner's ego-box footprint: polygons are rasterised with
+skimage.draw.polygon's even-odd rule (re-implemented here).
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
+import torch
+
+from sad_deploy.errors import ConfigError
+from sad_deploy.sad.config import Bound
 
 
 @dataclass(frozen=True)
@@ -20,26 +33,99 @@ class EgoBox:
     width: float = 1.85
 
 
-@dataclass(frozen=True)
-class BevGrid:
-    """BEV grid from the LIFT bounds (lo, hi, step): cell size, first cell centre, cell counts."""
+def _cell_count(name: str, bound: Bound) -> int:
+    """Cells of a ``[lower, upper, step]`` bound; refuses bounds that do not split evenly.
 
-    dx: tuple[float, float]
-    bx: tuple[float, float]
-    nx: int
-    ny: int
-
-    @classmethod
-    def from_bounds(
-        cls, x_bound: tuple[float, float, float], y_bound: tuple[float, float, float]
-    ) -> BevGrid:
-        """Official gen_dx_bx / calculate_birds_eye_view_parameters, x and y only."""
-        return cls(
-            dx=(x_bound[2], y_bound[2]),
-            bx=(x_bound[0] + x_bound[2] / 2.0, y_bound[0] + y_bound[2] / 2.0),
-            nx=int((x_bound[1] - x_bound[0]) / x_bound[2]),
-            ny=int((y_bound[1] - y_bound[0]) / y_bound[2]),
+    The model sizes its BEV tensors with the official ``int()`` truncation of
+    (upper - lower) / step; a quotient just below a whole number (1e-6 off, e.g. 2.4 / 0.1)
+    would truncate to one cell fewer than rounding gives, so it is refused rather than guessed.
+    """
+    lo, hi, step = bound
+    n = (hi - lo) / step if step > 0 else 0.0
+    if step <= 0 or n < 1 or abs(n - round(n)) > 1e-6:
+        raise ConfigError(
+            f"BEV {name}={[lo, hi, step]} does not split into whole cells; "
+            "use [lower, upper, step] with step > 0 dividing upper - lower"
         )
+    if int(n) != round(n):
+        raise ConfigError(
+            f"BEV {name}={[lo, hi, step]} does not split into whole cells in floating point: "
+            f"(upper - lower) / step = {n!r} truncates to {int(n)} cells, not {round(n)}; "
+            "pick bounds whose quotient is exact (a step of 0.25, 0.5 or 1.0 always is)"
+        )
+    return int(n)
+
+
+@dataclass(frozen=True, slots=True)
+class BevGrid:
+    """BEV grid from the LIFT bounds (lower, upper, step) in metres; defaults are the paper's."""
+
+    x_bound: Bound = (-50.0, 50.0, 0.5)
+    y_bound: Bound = (-50.0, 50.0, 0.5)
+    nx: int = field(init=False)
+    ny: int = field(init=False)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "nx", _cell_count("x_bound", self.x_bound))
+        object.__setattr__(self, "ny", _cell_count("y_bound", self.y_bound))
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """(nx, ny): rows along x, columns along y."""
+        return (self.nx, self.ny)
+
+    @property
+    def step(self) -> tuple[float, float]:
+        """Cell size (x, y) in metres (the official ``dx``)."""
+        return (self.x_bound[2], self.y_bound[2])
+
+    @property
+    def first_centre(self) -> tuple[float, float]:
+        """Centre (x, y) of cell (0, 0), lower + step / 2 (the official ``bx``)."""
+        return (
+            self.x_bound[0] + self.x_bound[2] / 2.0,
+            self.y_bound[0] + self.y_bound[2] / 2.0,
+        )
+
+    def cell_centres(self) -> tuple[np.ndarray, np.ndarray]:
+        """Cell-centre coordinates (xs (nx,), ys (ny,)) in metres."""
+        (x0, y0), (dx, dy) = self.first_centre, self.step
+        return x0 + dx * np.arange(self.nx), y0 + dy * np.arange(self.ny)
+
+    def cell_round_half_up(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Cell (i, j) whose centre is nearest, ties up: i = floor((x - x0) / dx + 1/2).
+
+        The synthetic labels' convention (no bounds check); they have no official code to
+        follow, and rounding keeps a box centred on a cell in that cell.
+        """
+        (x0, y0), (dx, dy) = self.first_centre, self.step
+        i = np.floor((np.asarray(x) - x0) / dx + 0.5).astype(np.int64)
+        j = np.floor((np.asarray(y) - y0) / dy + 0.5).astype(np.int64)
+        return i, j
+
+    def cell_truncated(
+        self, fwd: torch.Tensor, left: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Cell (row, col) truncated toward zero, i = long((x - x0) / dx) (no bounds check).
+
+        The official planning metric's ``.long()`` in the points' dtype: -0.6 cells still lands
+        in row 0, which the collision counts (and so the published numbers) depend on.
+        """
+        bx = torch.tensor(self.first_centre, dtype=fwd.dtype, device=fwd.device)
+        dx = torch.tensor(self.step, dtype=fwd.dtype, device=fwd.device)
+        return ((fwd - bx[0]) / dx[0]).long(), ((left - bx[1]) / dx[1]).long()
+
+    def nuscenes_pixels(self, xy: np.ndarray) -> np.ndarray:
+        """(N, 2) metres (x, y) -> (N, 2) int32 (col = y index, row = x index), the fill's order.
+
+        The official nuScenes rasteriser: float32 ``bx`` and ``dx``, the half cell added back
+        (so the division starts at the lower edge) and ``np.round``, which breaks ties to even.
+        """
+        lower = np.asarray((self.x_bound[0], self.y_bound[0]), np.float32)
+        step = np.asarray(self.step, np.float32)
+        centre0 = lower + step / 2
+        idx = np.round((xy - centre0 + step / 2) / step)
+        return idx.astype(np.int32)[:, ::-1].copy()
 
 
 def polygon_cells(r: np.ndarray, c: np.ndarray) -> np.ndarray:
@@ -83,7 +169,7 @@ def box_cells(grid: BevGrid, length: float, width: float, margin: float) -> np.n
             [-half_l + 0.5 - margin, -half_w - margin],
         ]
     )
-    bx = np.array(grid.bx, dtype=np.float32)
-    dx = np.array(grid.dx, dtype=np.float32)
+    bx = np.array(grid.first_centre, dtype=np.float32)
+    dx = np.array(grid.step, dtype=np.float32)
     cells = (corners - bx) / dx
     return polygon_cells(r=cells[:, 0], c=cells[:, 1])

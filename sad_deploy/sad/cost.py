@@ -68,7 +68,8 @@ def _check_geometry(term: nn.Module, _incompatible: object) -> None:
     """After a checkpoint load: the dx / bx buffers must still describe the term's grid."""
     if not isinstance(term, GridTerm):
         return
-    want = [torch.tensor(v, dtype=torch.float32).tolist() for v in (term.grid.dx, term.grid.bx)]
+    grid = term.grid
+    want = [torch.tensor(v, dtype=torch.float32).tolist() for v in (grid.step, grid.first_centre)]
     if [term.dx.tolist(), term.bx.tolist()] != want:
         raise CheckpointError(
             f"cost-function buffers dx={term.dx.tolist()} bx={term.bx.tolist()} disagree with "
@@ -86,8 +87,8 @@ class GridTerm(nn.Module):
     def __init__(self, grid: BevGrid) -> None:
         super().__init__()
         self.grid = grid
-        self.register_buffer("dx", torch.tensor(grid.dx, dtype=torch.float32))
-        self.register_buffer("bx", torch.tensor(grid.bx, dtype=torch.float32))
+        self.register_buffer("dx", torch.tensor(grid.step, dtype=torch.float32))
+        self.register_buffer("bx", torch.tensor(grid.first_centre, dtype=torch.float32))
         self.register_load_state_dict_post_hook(_check_geometry)
 
     def discretize(self, trajs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -158,7 +159,7 @@ class SafetyCost(BoxTerm):
 
     def __init__(self, grid: BevGrid, ego: EgoBox, weights: CostWeights) -> None:
         # int(lambda / dx): the margin in cells, then used in metres (inherited ST-P3 quirk).
-        margin = float(int(torch.tensor(weights.lambda_) / torch.tensor(grid.dx[0])))
+        margin = float(int(torch.tensor(weights.lambda_) / torch.tensor(grid.step[0])))
         super().__init__(grid, ego, (0.0, margin))
         self.register_buffer("w", torch.tensor([1.0, 1.0]))
         self.factor = weights.safety
@@ -198,8 +199,8 @@ class LaneDividerCost(GridTerm):
         self.factor = weights.lrdivider
         # Window half-widths (cells) that contain every cell within `distance` of the centre.
         self.reach = (
-            math.ceil(self.distance / grid.dx[1]) + 1,
-            math.ceil(self.distance / grid.dx[0]) + 1,
+            math.ceil(self.distance / grid.step[1]) + 1,
+            math.ceil(self.distance / grid.step[0]) + 1,
         )
 
     def nearest_distance(self, divider: torch.Tensor) -> torch.Tensor:

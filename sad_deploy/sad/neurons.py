@@ -15,6 +15,7 @@ per layer.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from typing import Literal
 
 import torch
@@ -56,8 +57,16 @@ class _Spike(torch.autograd.Function):
         return derivative(x, alpha) * grad, None
 
 
+# Observers of every value that is thresholded while autograd records (x = input - threshold).
+# Training's spike-margin regulariser registers here; inference never pays for it.
+SPIKE_OBSERVERS: list[Callable[[torch.Tensor], None]] = []
+
+
 def spike_fn(x: torch.Tensor, surrogate: Surrogate) -> torch.Tensor:
     """Heaviside step 1[x >= 0] with the named surrogate gradient."""
+    if x.requires_grad:
+        for observe in SPIKE_OBSERVERS:
+            observe(x)
     out: torch.Tensor = _Spike.apply(x, surrogate)
     return out
 

@@ -112,7 +112,7 @@ class Planning(nn.Module):
                 f"Planning sample_num {sample_num} must split evenly into the "
                 f"{len(commands)} commands {commands}"
             )
-        grid = BevGrid.from_bounds(x_bound, y_bound)
+        grid = BevGrid(x_bound, y_bound)
         self.cost_function = CostFunction(grid, EgoBox(ego_length, ego_width), weights)
         self.sample_num = sample_num
         self.commands = commands

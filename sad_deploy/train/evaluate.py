@@ -26,12 +26,14 @@ import torch
 from rich.progress import Progress
 
 from sad_deploy.data.synthetic import collate
+from sad_deploy.denormals import flushed_denormals
 from sad_deploy.errors import DataError
 from sad_deploy.sad import build_model, load_checkpoint
+from sad_deploy.sad.bev_grid import BevGrid
 from sad_deploy.sad.geometry import pose_vec2mat
 from sad_deploy.sad.model import SAD
 from sad_deploy.train.cache import CachedDataset, Sample, bev_bound, scene_config_for
-from sad_deploy.train.metrics import BevGrid, EgoBox, IntersectionOverUnion, PlanningMetric
+from sad_deploy.train.metrics import EgoBox, IntersectionOverUnion, PlanningMetric
 from sad_deploy.train.schedule import Batch, forward_batch, gt_occupancy
 
 SEG_KEYS = ("segmentation", "pedestrian")
@@ -171,6 +173,7 @@ class Evaluator:
         return out
 
 
+@flushed_denormals()
 def evaluate(
     model: SAD,
     dataset: torch.utils.data.Dataset[Sample],
@@ -179,10 +182,9 @@ def evaluate(
 ) -> dict[str, float]:
     """Metrics of ``model`` (put in eval mode) over every sample of ``dataset``.
 
-    Turns on ``torch.set_flush_denormal``: decaying membranes reach denormal floats, which are
+    Flushes denormals while it runs: decaying membranes reach denormal floats, which are
     ~100x slower on CPU and change no spike.
     """
-    torch.set_flush_denormal(True)
     n = len(dataset)  # type: ignore[arg-type]
     if n == 0:
         raise DataError("evaluate() got an empty dataset; pass at least one sample")

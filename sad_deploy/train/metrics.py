@@ -5,7 +5,6 @@ obj_col, obj_box_col); this module is the one import point.
 """
 
 from sad_deploy.train.metrics_planning import (
-    BevGrid,
     EgoBox,
     PlanningMetric,
     PlanningScores,
@@ -21,7 +20,6 @@ from sad_deploy.train.metrics_seg import (
 )
 
 __all__ = [
-    "BevGrid",
     "EgoBox",
     "IntersectionOverUnion",
     "PanopticMetric",

@@ -32,35 +32,7 @@ from dataclasses import dataclass
 import torch
 
 from sad_deploy.errors import DataError
-
-
-@dataclass(frozen=True, slots=True)
-class BevGrid:
-    """BEV grid bounds (lower, upper, step) in metres: x forward (rows), y left (columns)."""
-
-    x_bound: tuple[float, float, float] = (-50.0, 50.0, 0.5)
-    y_bound: tuple[float, float, float] = (-50.0, 50.0, 0.5)
-
-    @property
-    def shape(self) -> tuple[int, int]:
-        """(rows, columns) of the grid."""
-        return (
-            int((self.x_bound[1] - self.x_bound[0]) / self.x_bound[2]),
-            int((self.y_bound[1] - self.y_bound[0]) / self.y_bound[2]),
-        )
-
-    @property
-    def resolution(self) -> tuple[float, float]:
-        """Cell size (dx0, dx1) in metres."""
-        return (self.x_bound[2], self.y_bound[2])
-
-    @property
-    def first_centre(self) -> tuple[float, float]:
-        """Centre (bx0, bx1) of cell (0, 0) in metres."""
-        return (
-            self.x_bound[0] + self.x_bound[2] / 2.0,
-            self.y_bound[0] + self.y_bound[2] / 2.0,
-        )
+from sad_deploy.sad.bev_grid import BevGrid
 
 
 @dataclass(frozen=True, slots=True)
@@ -93,7 +65,7 @@ def ego_footprint_cells(grid: BevGrid, ego: EgoBox) -> torch.Tensor:
     half_l, half_w = ego.length / 2.0, ego.width / 2.0
     fwd = torch.tensor([-half_l, half_l, half_l, -half_l], dtype=torch.float64) + ego.rear_offset
     lat = torch.tensor([half_w, half_w, -half_w, -half_w], dtype=torch.float64)
-    (bx0, bx1), (dx0, dx1) = grid.first_centre, grid.resolution
+    (bx0, bx1), (dx0, dx1) = grid.first_centre, grid.step
     rows_v, cols_v = (fwd - bx0) / dx0, (lat - bx1) / dx1
     r_lo, r_hi = int(max(0.0, float(rows_v.min()))), math.ceil(float(rows_v.max()))
     c_lo, c_hi = int(max(0.0, float(cols_v.min()))), math.ceil(float(cols_v.max()))
@@ -110,7 +82,7 @@ def box_collisions(
     traj: torch.Tensor, occupancy: torch.Tensor, footprint: torch.Tensor, grid: BevGrid
 ) -> torch.Tensor:
     """(T,) bool: any occupied cell under the footprint shifted to each (x lateral, y fwd) point."""
-    dx = torch.tensor(grid.resolution, dtype=torch.float32)
+    dx = torch.tensor(grid.step, dtype=torch.float32)
     shift = torch.stack([traj[:, 1], -traj[:, 0]], dim=1).float().cpu() / dx
     cells = (shift[:, None, :].double() + footprint[None].double()).long()
     rows = cells[..., 0].clamp(0, grid.shape[0] - 1)
@@ -124,12 +96,7 @@ def point_collisions(
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """(T,) occupancy at each point's cell (0 outside the grid) and the (T,) in-grid mask."""
     traj = traj.cpu()
-    (bx0, bx1), (dx0, dx1) = grid.first_centre, grid.resolution
-    bx = torch.tensor([bx0, bx1], dtype=traj.dtype)
-    dx = torch.tensor([dx0, dx1], dtype=traj.dtype)
-    # Truncation toward zero, as the official ``.long()``: -0.6 cells still lands in row 0.
-    rows = ((traj[:, 1] - bx[0]) / dx[0]).long()
-    cols = ((-traj[:, 0] - bx[1]) / dx[1]).long()
+    rows, cols = grid.cell_truncated(traj[:, 1], -traj[:, 0])
     inside = (rows >= 0) & (rows < grid.shape[0]) & (cols >= 0) & (cols < grid.shape[1])
     hit = torch.zeros(traj.shape[0], dtype=torch.bool)
     steps = torch.arange(traj.shape[0])

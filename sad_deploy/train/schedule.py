@@ -110,6 +110,8 @@ class TrainConfig(BaseModel):
     costvolume_radius: float = Field(4.0, gt=0)  # metres from the gt point where the target is 1
     oracle_refine: bool = False  # SGRU imitation refines the candidate nearest the gt
     vehicle_weight: float | None = Field(None, gt=0)  # vehicle class weight; None: official 2
+    spike_margin_weight: float = Field(0.0, ge=0)  # train.margins regulariser (official: none)
+    spike_margin_width: float = Field(0.1, gt=0)  # distance from threshold where it stops
 
     stages: tuple[StageConfig, ...] = (
         StageConfig(name="perception", epochs=2, lr=1e-3),

@@ -17,6 +17,7 @@ import json
 import math
 import time
 from collections.abc import Iterator
+from contextlib import nullcontext
 from pathlib import Path
 from typing import Any
 
@@ -26,11 +27,13 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, Ti
 from torch import nn
 
 from sad_deploy.data.synthetic import collate
+from sad_deploy.denormals import flushed_denormals
 from sad_deploy.errors import CheckpointError, ConfigError
 from sad_deploy.sad import build_model, load_checkpoint, save_checkpoint
 from sad_deploy.sad.model import SAD
 from sad_deploy.train.cache import CachedDataset, scene_config_for
 from sad_deploy.train.losses import UncertaintyWeighting
+from sad_deploy.train.margins import spike_margins
 from sad_deploy.train.schedule import Batch, StageConfig, TrainConfig, task_losses
 
 STATE_FILE = "state.json"
@@ -191,15 +194,20 @@ def _train_step(run: Run, batch: Batch, stage: StageConfig, lr: float) -> dict[s
     for group in optimizer.param_groups:
         group["lr"] = lr * group.get("lr_scale", 1.0)
     cfg = run.config
-    losses, _ = task_losses(run.model, batch, stage.losses(), recipe=cfg.loss_recipe())
+    watch = cfg.spike_margin_weight > 0.0  # no observer otherwise: it would cost a pass
+    with spike_margins(cfg.spike_margin_width) if watch else nullcontext() as margins:
+        losses, _ = task_losses(run.model, batch, stage.losses(), recipe=cfg.loss_recipe())
     total = run.weighting(losses)
+    logged = {k: float(v.detach()) for k, v in losses.items()}
+    if margins is not None:
+        margin = margins.value()
+        total = total + cfg.spike_margin_weight * margin
+        logged["spike_margin"] = float(margin.detach())
     optimizer.zero_grad(set_to_none=True)
     total.backward()
     grad_norm = nn.utils.clip_grad_norm_(run.clipped_parameters(), cfg.grad_clip)
     optimizer.step()
-    out = {k: float(v.detach()) for k, v in losses.items()}
-    out.update(total=float(total.detach()), grad_norm=float(grad_norm))
-    return out
+    return logged | {"total": float(total.detach()), "grad_norm": float(grad_norm)}
 
 
 def _run_epoch(run: Run, dataset: CachedDataset, progress: Progress, console: Console) -> None:
@@ -246,6 +254,7 @@ def _run_stage(
         run.stage_index, run.epoch = run.stage_index + 1, 0
 
 
+@flushed_denormals()  # decaying membranes hit denormals, which are ~100x slower
 def train(
     config: TrainConfig,
     out_dir: str | Path,
@@ -260,7 +269,6 @@ def train(
     config = config.check()
     console = console if console is not None else Console()
     torch.set_num_threads(config.threads)
-    torch.set_flush_denormal(True)  # decaying membranes hit denormals, which are ~100x slower
     torch.manual_seed(config.seed)
     out = Path(out_dir)
     run = Run(config, out)
