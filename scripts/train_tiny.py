@@ -6,8 +6,7 @@ It runs the three-stage schedule (``DEFAULT_STAGES`` and the recipe below), then
 weights on a held-out synthetic set (another seed, default scene density) and prints the metrics
 as JSON. ``--resume`` continues from the last epoch checkpoint in ``--out``. ``--official`` drops
 the recipe's deviations (margin weight 0.5, no imitation warm-up, one lr, clip everything,
-default vehicle density, vehicle class weight 2, no cost-volume target, no oracle refinement,
-no spike-margin regulariser).
+default vehicle density, vehicle class weight 2, no cost-volume target, no oracle refinement).
 ``--margin-weight``, ``--costvolume-weight`` and ``--costvolume-radius`` override those recipe
 fields; with ``--init-from W --stages planning:1:LR`` they run a planning fine-tune of W.
 """
@@ -42,12 +41,10 @@ RECIPE = {
     "vehicle_weight": 10.0,  # official 2: vehicles stayed below p = 0.5 everywhere
     "costvolume_weight": 1.0,  # dense target for the cost volume (the margin never reaches it)
     "oracle_refine": True,  # the SGRU learns to refine the candidate nearest the gt
-    # Keep thresholded values off their thresholds (train.margins): the float model stops
-    # amplifying single-ulp differences (BN folding, onnxruntime, integer weights) into
-    # thousands of flipped spikes.
-    "spike_margin_weight": 30.0,
-    "spike_margin_width": 0.1,
 }
+# Not in the recipe: ``--spike-margin-weight 30`` (train.margins) cut the float model's spike
+# flips under 1e-6 weight noise 10x, but not those of BN folding or 8-bit weights, and cost
+# drivable / lane IoU (models/tiny/MODEL_CARD.md, "Robustness experiment").
 
 
 def parse_stages(text: str) -> tuple[StageConfig, ...]:
