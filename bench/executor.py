@@ -11,6 +11,8 @@ Each measurement runs in its own child process (2 torch threads) so peak RSS is 
   synaptic events (ACs) per second of the whole run, and of the dense backend for reference.
 
 Goals: dense time <= 1.2x and peak memory <= 1.5x torch's; event >= 1e8 events/s on 2 cores.
+``dense_cpu_ratio`` (process CPU seconds) is printed too: on a shared machine it moves less
+with other load than the wall-clock ratio does.
 Run: ``.venv/bin/python bench/executor.py [--config official] [--skip-official] [--quick]``
 (``--quick``: the dense comparison on ``tiny``, for iterating); ends with
 one ``RESULT`` line. The machine is shared: numbers are what this run measured.
@@ -98,11 +100,14 @@ def child_torch(config: str) -> dict[str, Any]:
     model, sample, weights = _setup(config)
     base = _rss_gib()
     with torch.no_grad():
-        start = time.perf_counter()
+        start, cpu = time.perf_counter(), time.process_time()
         out = _torch_plan(model, sample)
-        seconds = time.perf_counter() - start
+        seconds, cpu = time.perf_counter() - start, time.process_time() - cpu
     torch.save(out, f"/tmp/sad_bench_executor_{config}.pt")
-    return {"seconds": seconds, "peak_gib": _rss_gib(), "base_gib": base, "weights": weights}
+    return {
+        "seconds": seconds, "cpu_seconds": cpu, "peak_gib": _rss_gib(), "base_gib": base,
+        "weights": weights,
+    }  # fmt: skip
 
 
 def child_dense(config: str) -> dict[str, Any]:
@@ -114,14 +119,15 @@ def child_dense(config: str) -> dict[str, Any]:
     inputs = _graph_inputs(model, sample)
     graph = trace(model, {k: v.to("meta") for k, v in inputs.items()})
     base = _rss_gib()
-    start = time.perf_counter()
+    start, cpu = time.perf_counter(), time.process_time()
     result = run(graph, inputs)
-    seconds = time.perf_counter() - start
+    seconds, cpu = time.perf_counter() - start, time.process_time() - cpu
     ref = torch.load(f"/tmp/sad_bench_executor_{config}.pt")
     same = all(torch.equal(result.outputs[k], v) for k, v in ref.items())
     total = result.total
     return {
         "seconds": seconds,
+        "cpu_seconds": cpu,
         "peak_gib": _rss_gib(),
         "base_gib": base,
         "bitwise": same,
@@ -195,6 +201,7 @@ def main() -> None:
         )
         fields.update(
             dense_time_ratio=f"{dense['seconds'] / ref['seconds']:.3f}",
+            dense_cpu_ratio=f"{dense['cpu_seconds'] / ref['cpu_seconds']:.3f}",
             dense_mem_ratio=f"{dense['peak_gib'] / ref['peak_gib']:.3f}",
             torch_s=f"{ref['seconds']:.1f}",
             dense_s=f"{dense['seconds']:.1f}",

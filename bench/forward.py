@@ -3,8 +3,10 @@
 Compares against the official implementation's reference points on this machine class (random
 weights: forward 77.5 s, planning 13.9 s, peak RSS 11.9 / 14.7 GiB) and against the dense
 convolution bound: the model's conv/linear MACs at the best conv throughput torch reaches here,
-measured in the same run. With ``--check`` it also runs the encoder in the official op order
-(every T copy through the first conv, all images at once) and checks the outputs are identical.
+measured in the same run. The encoder's first stage runs 2 images at a time
+(``--first-stage-chunk``), which bounds peak memory and keeps every value. With ``--check`` it
+also runs the encoder in the official op order (every T copy through the first conv, all images
+at once, the first stage unchunked) and checks the outputs are identical.
 
 Run: ``.venv/bin/python bench/forward.py [--check]``; ends with one ``RESULT`` line.
 """
@@ -96,11 +98,18 @@ def main() -> None:
         default=None,
         help="images per encoder call (default: all at once, the official arithmetic)",
     )
+    parser.add_argument(
+        "--first-stage-chunk",
+        default="2",
+        help="images per pass through the encoder's first stage ('none': all; values unchanged)",
+    )
     args = parser.parse_args()
     torch.set_num_threads(2)
     cfg = SADConfig.load("official")
     model = build_model(cfg)
     model.encoder_chunk = args.encoder_chunk
+    stage1 = None if args.first_stage_chunk == "none" else int(args.first_stage_chunk)
+    model.encoder.first_stage_chunk = stage1
     weights = _reference_weights(model)
     sample = collate([SyntheticDataset(SceneConfig.for_model(cfg), 1, seed=0)[0]])
     inputs = (
@@ -158,7 +167,7 @@ def main() -> None:
         f"RESULT forward_s={forward_s:.2f} planning_s={planning_s:.2f} total_s={total:.2f} "
         f"ratio_vs_official={ratio:.3f} peak_rss_gib={peak:.2f} dense_bound_s={bound:.2f} "
         f"ratio_vs_dense_bound={total / bound:.3f} identical_to_official_order={identical} "
-        f"encoder_chunk={args.encoder_chunk}"
+        f"encoder_chunk={args.encoder_chunk} first_stage_chunk={stage1}"
     )
 
 

@@ -63,13 +63,32 @@ from sad_deploy.ir import (
 
 @dataclass(frozen=True, slots=True, eq=False)
 class SynapseTable:
-    """Connectivity of one synapse op: per-input-element fan-out and the dense fan-in."""
+    """Connectivity of one synapse op in factors small next to its input, and the fan-in.
 
-    fanout: torch.Tensor
-    """int64, (C, H, W) for a conv, (F,) for a linear: synapses each input element reaches."""
+    A conv's fan-out is kept factored (materialised it is an int64 per input element, GBs
+    over the official graph): events = sum_{c, u, v} taps[c, u, v] * R[c, u, v], with
+    R[c, u, v] = sum_{h, w} rows[u, h] * cols[v, w] * (non-zero inputs at c, h, w).
+    """
+
+    taps: torch.Tensor
+    """int64: a conv's M[c, u, v] (``conv_fanout``); a linear's fan-out per feature (F,)."""
+    rows: torch.Tensor | None
+    """A conv's tap hits along H, A_h[u, h] in {0, 1} (float32); None for a linear."""
+    cols: torch.Tensor | None
+    """A conv's tap hits along W, A_w[v, w]."""
     fan_in: int
     out_numel: int
     """Output elements per step (batch included)."""
+    in_shape: tuple[int, ...]
+    """Per-sample input shape: (C, H, W) or (F,)."""
+
+    @property
+    def fanout(self) -> torch.Tensor:
+        """Synapses each input element reaches, int64 (C, H, W) or (F,)."""
+        if self.rows is None or self.cols is None:
+            return self.taps
+        a_h, a_w = self.rows.to(torch.int64), self.cols.to(torch.int64)
+        return torch.einsum("cuv,uh,vw->chw", self.taps, a_h, a_w)
 
 
 def _taps(
@@ -77,11 +96,26 @@ def _taps(
 ) -> torch.Tensor:
     """A[u, p] = 1 when input position p meets kernel tap u of some output along one axis."""
     pos = torch.arange(size_out)[None, :] * stride - pad + torch.arange(kernel)[:, None] * dil
-    hits = torch.zeros(kernel, size_in, dtype=torch.float64)
+    hits = torch.zeros(kernel, size_in, dtype=torch.float32)
     for u in range(kernel):
         ok = pos[u][(pos[u] >= 0) & (pos[u] < size_in)]
         hits[u, ok] = 1.0  # each (output, tap) reads one input position: no double hits
     return hits
+
+
+def conv_table(
+    op: Conv2d, weight: torch.Tensor, in_shape: tuple[int, ...], out_numel: int
+) -> SynapseTable:
+    """The factored connectivity of a conv on inputs of ``in_shape`` (N, C, H, W)."""
+    _, c, h, w = in_shape
+    o_ch, c_g, kh, kw = weight.shape
+    ho = (h + 2 * op.padding[0] - op.dilation[0] * (kh - 1) - 1) // op.stride[0] + 1
+    wo = (w + 2 * op.padding[1] - op.dilation[1] * (kw - 1) - 1) // op.stride[1] + 1
+    nz = (weight != 0).reshape(op.groups, o_ch // op.groups, c_g, kh, kw)
+    m = nz.sum(dim=1, dtype=torch.int64).reshape(c, kh, kw)  # group-major channels
+    a_h = _taps(h, ho, kh, op.stride[0], op.padding[0], op.dilation[0])
+    a_w = _taps(w, wo, kw, op.stride[1], op.padding[1], op.dilation[1])
+    return SynapseTable(m, a_h, a_w, c_g * kh * kw, out_numel, (c, h, w))
 
 
 def conv_fanout(op: Conv2d, weight: torch.Tensor, in_shape: tuple[int, ...]) -> torch.Tensor:
@@ -89,17 +123,9 @@ def conv_fanout(op: Conv2d, weight: torch.Tensor, in_shape: tuple[int, ...]) -> 
 
     fanout[c, h, w] = sum_{u, v} M[c, u, v] * A_h[u, h] * A_w[v, w], with M[c, u, v] the
     non-zero weights of input channel c at tap (u, v) over its group's outputs and A the tap
-    hits along each axis (``_taps``); separable, so cheap even for the largest layers.
+    hits along each axis (``_taps``): exact at padded borders, strides and dilation.
     """
-    _, c, h, w = in_shape
-    o_ch, c_g, kh, kw = weight.shape
-    ho = (h + 2 * op.padding[0] - op.dilation[0] * (kh - 1) - 1) // op.stride[0] + 1
-    wo = (w + 2 * op.padding[1] - op.dilation[1] * (kw - 1) - 1) // op.stride[1] + 1
-    nz = (weight != 0).reshape(op.groups, o_ch // op.groups, c_g, kh, kw)
-    m = nz.sum(dim=1, dtype=torch.float64).reshape(c, kh, kw)  # group-major channels
-    a_h = _taps(h, ho, kh, op.stride[0], op.padding[0], op.dilation[0])
-    a_w = _taps(w, wo, kw, op.stride[1], op.padding[1], op.dilation[1])
-    return torch.einsum("cuv,uh,vw->chw", m, a_h, a_w).round().to(torch.int64)
+    return conv_table(op, weight, in_shape, 0).fanout
 
 
 def synapse_table(graph: Graph, node: Node, params: Mapping[str, torch.Tensor]) -> SynapseTable:
@@ -107,32 +133,62 @@ def synapse_table(graph: Graph, node: Node, params: Mapping[str, torch.Tensor]) 
     op = node.op
     in_shape = graph.meta(node.inputs[0]).shape
     if isinstance(op, Conv2d):
-        weight = params[op.weight]
-        fanout = conv_fanout(op, weight, in_shape)
-        fan_in = int(weight.shape[1] * weight.shape[2] * weight.shape[3])
+        return conv_table(op, params[op.weight], in_shape, node.meta.numel)
+    assert isinstance(op, Linear)
+    weight = params[op.weight]
+    fanout = (weight != 0).sum(dim=0).to(torch.int64)
+    return SynapseTable(fanout, None, None, int(weight.shape[1]), node.meta.numel,
+                        (fanout.numel(),))  # fmt: skip
+
+
+def input_counts(
+    x_t: torch.Tensor, shape: tuple[int, ...], binary: bool, bound: int
+) -> torch.Tensor:
+    """Non-zero entries of one step at each input position (``shape``), batch summed, as floats.
+
+    Exact: the counts are integers, held in float32 while ``bound`` (the largest partial sum
+    the caller forms from them) is below 2**24, else float64. ``binary`` values are 0 or 1
+    (spike tensors: the IR's ``spike`` kind), so their sum is the count, with no mask pass; any
+    other tensor is masked by ``bool()`` (one cheap pass) and its bytes summed as integers.
+    """
+    rows = x_t.reshape(-1, math.prod(shape))
+    dtype = torch.float32 if bound < 2**24 else torch.float64
+    if binary and rows.is_floating_point():
+        per = rows[0] if rows.shape[0] == 1 else rows.sum(dim=0, dtype=dtype)
     else:
-        assert isinstance(op, Linear)
-        weight = params[op.weight]
-        fanout = (weight != 0).sum(dim=0).to(torch.int64)
-        fan_in = int(weight.shape[1])
-    return SynapseTable(fanout, fan_in, node.meta.numel)
+        mask = rows.bool().view(torch.uint8)
+        per = mask.sum(dim=0, dtype=torch.uint8 if rows.shape[0] < 256 else torch.int64)
+    return per.to(dtype).view(shape)
+
+
+def synapse_step_events(table: SynapseTable, x_t: torch.Tensor, binary: bool) -> int:
+    """Synaptic events of one step: sum over non-zero inputs of their fan-out, exactly.
+
+    For a conv, R = A_h @ counts @ A_w^T by two matrix products of 0/1 matrices with the
+    integer counts: every partial sum is an integer of at most batch * H * W, exact in the
+    dtype ``input_counts`` picks, in any summation order. ``binary``: see ``input_counts``.
+    """
+    batch = x_t.numel() // math.prod(table.in_shape)
+    if table.rows is None or table.cols is None:
+        per = input_counts(x_t, table.in_shape, binary, batch)
+        return int((per.to(torch.int64) * table.taps).sum())
+    _, h, w = table.in_shape
+    per = input_counts(x_t, table.in_shape, binary, batch * h * w)
+    by_row = table.rows.to(per.dtype) @ per  # (kh, H) @ (C, H, W) -> (C, kh, W)
+    reach = by_row @ table.cols.to(per.dtype).T  # (C, kh, kw)
+    return int((reach.to(torch.int64) * table.taps).sum())
 
 
 def synapse_step_counts(table: SynapseTable, x: torch.Tensor, spike_input: bool) -> list[OpCounts]:
     """Counts of every step of a synapse op on held input x (T, ...).
 
-    One step at a time: the temporaries (a bool mask of the step, per-position sums) stay
-    small next to the layer's own tensors.
+    One step at a time: the temporaries (per-position counts of the step) stay small next to
+    the layer's own tensors.
     """
     out = []
     dense = table.out_numel * table.fan_in
     for t in range(x.shape[0]):
-        nz = x[t] != 0
-        if table.fanout.ndim == 3:
-            per = nz.sum(dim=0, dtype=torch.int64)  # (C, H, W): batch summed
-        else:
-            per = nz.reshape(-1, table.fanout.shape[0]).sum(dim=0, dtype=torch.int64)
-        events = int((per * table.fanout).sum())
+        events = synapse_step_events(table, x[t], binary=spike_input)
         if spike_input:
             out.append(OpCounts(ac=events))
         else:
@@ -237,11 +293,24 @@ def host_flops(graph: Graph, node: Node) -> int:
     return 0 if fn is None else int(fn(graph, node))
 
 
+def binary_count(x: torch.Tensor) -> int:
+    """Ones in a tensor of 0.0 / 1.0 (spikes), exactly and fast: float32 sums of rows shorter
+    than 2**24 are exact, and so is their float64 total."""
+    inner = 1
+    for size in reversed(x.shape):
+        if inner >= 4096:
+            break
+        inner *= size
+    if inner >= 2**24 or not x.is_floating_point():
+        return int(torch.count_nonzero(x))
+    return int(x.reshape(-1, inner).sum(dim=1).sum(dtype=torch.float64))
+
+
 def value_bytes(meta_dtype_size: int, x_t: torch.Tensor, spike: bool) -> int:
     """Bytes to move one step of a value across the host boundary.
 
     Spikes travel as address events (4 bytes per spike); real values as dense arrays.
     """
     if spike:
-        return 4 * int((x_t != 0).sum())
+        return 4 * int(torch.count_nonzero(x_t))
     return meta_dtype_size * x_t.numel()

@@ -19,9 +19,11 @@ import torch
 from sad_deploy.counts import CoreId, CountAccumulator, OpCounts
 from sad_deploy.executor.counting import (
     SynapseTable,
+    binary_count,
     events_per_output,
     host_flops,
     synapse_step_counts,
+    synapse_step_events,
     synapse_table,
 )
 from sad_deploy.executor.event import synapse_events
@@ -30,14 +32,27 @@ from sad_deploy.executor.split import ConvTileEvents, Splitter
 from sad_deploy.executor.state import (
     NeuronKey,
     NeuronState,
+    fires_only_where_driven,
     initial_membrane,
-    lif_advance,
+    lif_step_into,
     neuron_key,
     run_lif,
 )
 from sad_deploy.interpret import run_node
-from sad_deploy.ir import LIF, Conv2d, Graph, Heaviside, LIFMembrane, Linear, Node, Op
-from sad_deploy.kernels.base import optional
+from sad_deploy.ir import (
+    LIF,
+    Add,
+    BatchNorm,
+    Conv2d,
+    Graph,
+    Heaviside,
+    LIFMembrane,
+    Linear,
+    Node,
+    Op,
+)
+from sad_deploy.kernels.base import TORCH_DTYPES, optional
+from sad_deploy.kernels.elementwise import add_into, batchnorm_into
 
 Backend = Literal["dense", "event"]
 BACKENDS: tuple[Backend, ...] = ("dense", "event")
@@ -66,15 +81,27 @@ class Context:
     """Values a single reader may overwrite: temporaries (not inputs, outputs or recorded)
     that own their memory (``note_fresh``)."""
 
+    owned: set[str] = field(default_factory=set)
+    """Nodes whose handler made the output's memory itself (a kernel's fresh result, possibly
+    viewed with a time axis, or an input it took over by ``can_overwrite``)."""
+
     def note_fresh(self, node: Node, out: torch.Tensor, ins: Inputs) -> None:
         """Keep ``node`` overwritable only if its output shares memory with nothing else.
 
         Kernels may return views or their input itself (a reshape, an identity cast); those
-        outputs alias another value, the caller's inputs or a parameter and are never reused.
+        outputs alias another value, the caller's inputs or a parameter and are never reused,
+        except where the handler owns the output (``owned``) and every input it shares memory
+        with was this node's to overwrite.
         """
         ptr = out.untyped_storage().data_ptr()
-        if out._base is not None or any(x.untyped_storage().data_ptr() == ptr for x in ins):
-            self.overwritable.discard(node.name)
+        shared = [n for n, x in zip(node.inputs, ins, strict=True)
+                  if x.untyped_storage().data_ptr() == ptr]  # fmt: skip
+        if node.name in self.owned:
+            if all(self.can_overwrite(n, node) for n in shared):
+                return
+        elif out._base is None and not shared:
+            return
+        self.overwritable.discard(node.name)
 
     def can_overwrite(self, value: str, reader: Node) -> bool:
         """Whether ``reader`` is the only reader of temporary ``value``."""
@@ -135,7 +162,8 @@ def _split_events(ctx: Context, node: Node, x: torch.Tensor, split: Splitter) ->
         ctx.conv_tiles[node.name] = counter
     tiles = counter.tiles(x)
     if split.missing:  # outputs no tile holds count on tile 0: all events less the held ones
-        total = [c.ac for c in synapse_step_counts(_table(ctx, node), x, True)]
+        table = _table(ctx, node)
+        total = [synapse_step_events(table, x[t], binary=False) for t in range(x.shape[0])]
         tiles[:, 0] += torch.tensor(total, dtype=torch.float64) - tiles.sum(1)
     return split.to_cores(tiles)
 
@@ -170,6 +198,7 @@ def _synapse(ctx: Context, node: Node, ins: Inputs) -> torch.Tensor:
     if ctx.backend == "event" and spike:
         return _event_synapse(ctx, node, x)
     out = run_node(node, ins, ctx.params)
+    ctx.owned.add(node.name)  # a conv's fresh result (viewed with its time axis)
     dense_synapse_counts(ctx, node, x, spike)
     return out
 
@@ -216,23 +245,27 @@ def _lif(ctx: Context, node: Node, ins: Inputs) -> torch.Tensor:
     assert isinstance(op, LIF)
     x = ins[0]
     out = x if ctx.can_overwrite(node.inputs[0], node) else torch.empty_like(x)
+    ctx.owned.add(node.name)
     v = initial_membrane(node, ins, ctx.state_in)
     v = None if v is None else v.clone()
     keep = ctx.sites.splitter(node.name) is not None or ctx.sites.router(node.name) is not None
     shape = x.shape if keep else (1, *x.shape[1:])
     active = torch.empty(shape, dtype=torch.bool)
-    fired = torch.empty(shape, dtype=torch.bool)
+    fired = torch.empty(x.shape, dtype=torch.bool) if keep else None
+    scratch = torch.empty(x.shape[1:], dtype=x.dtype)
     sums = []
+    driven = fires_only_where_driven(op, v)  # then active = 1[x != 0] already
     for t in range(x.shape[0]):
-        x_t, k = x[t], t if keep else 0
-        torch.ne(x_t, 0, out=active[k])  # before the spikes may overwrite the input
-        s, v, fired_t = lif_advance(op, x_t, v)
-        out[t] = s
-        fired[k] = fired_t
-        active[k] |= fired_t
+        k = t if keep else 0
+        active[k].copy_(x[t])  # 1[x != 0], before the spikes may overwrite the input
+        v = lif_step_into(op, x[t], v, out[t], scratch)
+        if fired is not None:
+            fired[t].copy_(out[t])
+        if not driven:
+            torch.logical_or(active[k], out[t], out=active[k])
         if not keep:
-            sums.append((int(active[0].sum()), int(fired_t.sum())))
-    if keep:
+            sums.append((int(torch.count_nonzero(active[0])), binary_count(out[t])))
+    if fired is not None:
         step_counts(ctx, node, active, fired)
     else:
         core, per_step = ctx.sites.core(node.name), active[0].numel()
@@ -266,18 +299,50 @@ def _heaviside(ctx: Context, node: Node, ins: Inputs) -> torch.Tensor:
     return out
 
 
-def generic(ctx: Context, node: Node, ins: Inputs) -> torch.Tensor:
-    """Interpreter kernel; host FLOPs when the node runs on the host."""
-    out = run_node(node, ins, ctx.params)
+def _count_host(ctx: Context, node: Node, steps: int) -> None:
     if ctx.sites.side(node.name) == "host":
         flops = host_flops(ctx.graph, node)
         if flops:
-            for t in range(out.shape[0]):
+            for t in range(steps):
                 ctx.add(node, None, t, OpCounts(host_flops=flops))
+
+
+def generic(ctx: Context, node: Node, ins: Inputs) -> torch.Tensor:
+    """Interpreter kernel; host FLOPs when the node runs on the host."""
+    out = run_node(node, ins, ctx.params)
+    _count_host(ctx, node, out.shape[0])
     return out
 
 
+def _batchnorm(ctx: Context, node: Node, ins: Inputs) -> torch.Tensor:
+    """The interpreter's batch norm, written over a temporary input nothing else reads."""
+    op = node.op
+    assert isinstance(op, BatchNorm)
+    out = None
+    if ctx.can_overwrite(node.inputs[0], node):
+        out = batchnorm_into(op, ins[0], ctx.params)
+    if out is None:
+        out = run_node(node, ins, ctx.params)
+    ctx.owned.add(node.name)
+    _count_host(ctx, node, out.shape[0])
+    return out
+
+
+def _add(ctx: Context, node: Node, ins: Inputs) -> torch.Tensor:
+    """The interpreter's add, written over a temporary operand of the result's shape and dtype."""
+    want, dtype = (node.meta.steps, *node.meta.shape), TORCH_DTYPES[node.meta.dtype]
+    for i, (name, x) in enumerate(zip(node.inputs, ins, strict=True)):
+        fits = tuple(x.shape) == want and x.dtype == dtype and x.is_contiguous()
+        if len(ins) == 2 and fits and ctx.can_overwrite(name, node):
+            ctx.owned.add(node.name)
+            _count_host(ctx, node, x.shape[0])
+            return add_into(ins, i)
+    return generic(ctx, node, ins)
+
+
 HANDLERS: Mapping[type[Op], Handler] = {
+    Add: _add,
+    BatchNorm: _batchnorm,
     Conv2d: _synapse,
     Linear: _synapse,
     LIF: _lif,

@@ -47,14 +47,54 @@ def lif_advance(
 
     SAD's LIF (decay_input, v_reset 0) takes fewer passes over memory, bitwise the same:
     (X - V) / tau + V == V + (X - V) / tau, ``H >= v_th`` == ``H - v_th >= 0`` for finite
-    floats, and zeroing fired neurons == H * (1 - S). ``v`` may be overwritten.
+    floats, and H * 1[not fired] == H * (1 - S). ``v`` may be overwritten.
     """
     if _is_sad_lif(op):
         h = x_t / op.tau if v is None else torch.sub(x_t, v).div_(op.tau).add_(v)
         fired = h >= op.v_threshold
-        return fired.to(x_t.dtype), h.masked_fill_(fired, 0.0), fired
+        return fired.to(x_t.dtype), h.mul_(fired.logical_not()), fired
     s, v_new = lif_step(op, x_t, v)
     return s, v_new, s != 0
+
+
+def fires_only_where_driven(op: LIF | LIFMembrane, v0: torch.Tensor | None) -> bool:
+    """Whether an LIF provably never fires at a step whose input X_t is 0 (so the neurons that
+    fire are a subset of those with non-zero input, and counting them needs no extra mask).
+
+    SAD's LIF with tau >= 1 and v_threshold > 0: V stays below the threshold (0 after a spike,
+    H < v_th otherwise; NaN compares false throughout), and with X_t = 0,
+    H = V + (0 - V) / tau lies between 0 and V in float arithmetic, hence below the threshold.
+    So this holds when V_0 (None: 0) is below the threshold too.
+    """
+    if not (_is_sad_lif(op) and op.tau >= 1.0 and op.v_threshold > 0.0):
+        return False
+    return v0 is None or not bool((v0 >= op.v_threshold).any())
+
+
+def lif_step_into(
+    op: LIF | LIFMembrane, x_t: torch.Tensor, v: torch.Tensor | None, out_t: torch.Tensor,
+    scratch: torch.Tensor,
+) -> torch.Tensor:  # fmt: skip
+    """One step writing S_t into ``out_t`` (may be ``x_t``); returns V_t (``v`` overwritten).
+
+    For SAD's LIF the values of ``lif_advance`` with no full-size temporary and no bool mask
+    (comparisons that write floats are the fast ones): X_t - V lands in ``out_t`` (X_t is not
+    read again), the charge accumulates in the membrane (``addcdiv`` with value 1 is
+    V + (X_t - V) / tau, the same rounding), S_t = 1[H >= v_th] overwrites ``out_t`` and the
+    reset multiplies by 1[H < v_th] from ``scratch`` (a float buffer of the step's shape),
+    which is 1 - S_t for every H, NaN included.
+    """
+    if not _is_sad_lif(op):
+        s, v_new, _ = lif_advance(op, x_t, v)
+        out_t.copy_(s)
+        return v_new
+    if v is None:
+        v = torch.div(x_t, op.tau)
+    else:
+        v.addcdiv_(torch.sub(x_t, v, out=out_t), torch.tensor(op.tau, dtype=v.dtype))
+    torch.ge(v, op.v_threshold, out=out_t)
+    torch.lt(v, op.v_threshold, out=scratch)
+    return v.mul_(scratch)
 
 
 def run_lif(

@@ -78,6 +78,33 @@ def _batchnorm(op: BatchNorm, inputs: tuple[torch.Tensor, ...], params: Params) 
     )
 
 
+def batchnorm_into(op: BatchNorm, x: torch.Tensor, params: Params) -> torch.Tensor | None:
+    """``_batchnorm`` written over its contiguous input x, or None where that is not possible.
+
+    The same aten kernel as ``F.batch_norm`` in eval mode, hence the same bits, without a new
+    full-size buffer (for callers that own x and read it no more).
+    """
+    weight, bias = optional(params, op.weight), optional(params, op.bias)
+    if weight is None or bias is None or not x.is_contiguous() or not x.is_floating_point():
+        return None
+    flat, empty = x.flatten(0, 1), x.new_empty(0)
+    torch.ops.aten.native_batch_norm.out(
+        flat, weight, bias, params[op.running_mean], params[op.running_var], False, 0.0,
+        op.eps, out=flat, save_mean=empty, save_invstd=empty.clone(),
+    )  # fmt: skip
+    return x
+
+
+def add_into(inputs: tuple[torch.Tensor, ...], index: int) -> torch.Tensor:
+    """``Add`` written over ``inputs[index]``, which already has the result's shape and dtype.
+
+    IEEE addition commutes, so the bits are those of the out-of-place kernel.
+    """
+    target = inputs[index]
+    operands = _operands(inputs)
+    return target.add_(operands[1 - index])
+
+
 KERNELS: dict[type[Op], Kernel] = {
     Add: _pointwise(torch.add),
     Sub: _pointwise(torch.sub),

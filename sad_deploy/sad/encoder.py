@@ -13,7 +13,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from sad_deploy.sad.config import EncoderConfig
-from sad_deploy.sad.layers import SeqToANN, batch_norm_fresh
+from sad_deploy.sad.layers import SeqToANN, batch_norm_fresh, can_add_into
 from sad_deploy.sad.neurons import MultiStepLIF, reset_neurons
 
 
@@ -21,6 +21,10 @@ def _conv_bn(cin: int, cout: int, k: int = 3, pad: int = 1) -> nn.Sequential:
     return nn.Sequential(
         SeqToANN(nn.Conv2d(cin, cout, k, padding=pad, bias=True), nn.BatchNorm2d(cout))
     )
+
+
+def _eager_inference(x: torch.Tensor) -> bool:
+    return not torch.is_grad_enabled() and not isinstance(x, torch.fx.Proxy)
 
 
 class MSConvBlock(nn.Module):
@@ -39,8 +43,10 @@ class MSConvBlock(nn.Module):
         self.conv3 = _conv_bn(dim * mlp_ratio, dim)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        x = self.conv1(self.neuron1(x)) + x
-        return self.conv3(self.neuron3(self.conv2(self.neuron2(x)))) + x
+        y = self.conv1(self.neuron1(x))
+        x = y.add_(x) if can_add_into(y, x) else y + x
+        y = self.conv3(self.neuron3(self.conv2(self.neuron2(x))))
+        return y.add_(x) if can_add_into(y, x) else y + x
 
 
 class MSDownSampling(nn.Module):
@@ -88,8 +94,36 @@ class SpikingStem(nn.Module):
         return self.forward_after_first(x)
 
     def forward_after_first(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """Everything after the first (analog-input) stage."""
-        x = self.ConvBlock1_1[0](x)
+        """Everything after the first (analog-input) downsampling."""
+        return self.forward_after_stage1(self.ConvBlock1_1[0](x))
+
+    def first_stage(self, images: torch.Tensor, repeat: int, chunk: int | None) -> torch.Tensor:
+        """downsample1_1 once per image, repeated over T, then ConvBlock1_1: (T, N, d0, h, w).
+
+        Every op of this stage works image by image in eval (convs per image, BN with running
+        statistics and LIF per element along T), so eager inference runs it ``chunk`` images at
+        a time and the 4x-wide hidden layer (1.5 GB for the official 72 image copies, plus
+        oneDNN's blocked copies of it) never exists whole. oneDNN's convs give every image the
+        same bits at any batch size at the official, reference-bundle and tiny shapes
+        (``bench/forward.py --check``, tests/test_sad_official.py, tests/test_sad_inference.py);
+        ``chunk=None`` is the one-batch arithmetic for shapes nobody has checked.
+        """
+        block = self.ConvBlock1_1[0]
+        n = images.shape[0]
+        if chunk is None or chunk >= n or self.training or not _eager_inference(images):
+            return block(self.downsample1_1.forward_once(images, repeat))
+        out: torch.Tensor | None = None
+        for start in range(0, n, chunk):
+            reset_neurons(block)  # each chunk starts from V = 0, as the whole batch would
+            part = block(self.downsample1_1.forward_once(images[start : start + chunk], repeat))
+            if out is None:
+                out = part.new_empty(part.shape[0], n, *part.shape[2:])
+            out[:, start : start + chunk] = part
+        assert out is not None
+        return out
+
+    def forward_after_stage1(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Everything after the first stage (downsample1_1 and ConvBlock1_1)."""
         x = self.ConvBlock1_2[0](self.downsample1_2(x))
         x = self.ConvBlock2_1[0](self.downsample2(x))
         return self.ConvBlock2_2[0](x), self.downsample3(x)
@@ -173,6 +207,9 @@ class Encoder(nn.Module):
         _, _, d2, d3 = cfg.stem_dims
         rates = tuple(cfg.aspp_rates)
         self.repeat_t = cfg.repeat_t
+        # Images per pass through the first stage in eager inference (None: all at once); it
+        # bounds peak memory and leaves every value unchanged (SpikingStem.first_stage).
+        self.first_stage_chunk: int | None = 2
         self.depth_layer_1 = SpikingDeepLabHead(d3, d3, cfg.head_hidden, rates)
         self.depth_layer_2 = MergeUpsamplingConcat(d2 + d3, depth_bins)
         self.feature_layer_1 = SpikingDeepLabHead(d3, d3, cfg.head_hidden, rates)
@@ -199,8 +236,9 @@ class Encoder(nn.Module):
         return torch.cat([p[0] for p in parts]), torch.cat([p[1] for p in parts])
 
     def _encode(self, images: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        x = self.patch_embed.downsample1_1.forward_once(images, self.repeat_t)
-        return self.forward_heads(*self.patch_embed.forward_after_first(x))
+        stem = self.patch_embed
+        x = stem.first_stage(images, self.repeat_t, self.first_stage_chunk)
+        return self.forward_heads(*stem.forward_after_stage1(x))
 
     def forward_seq(self, x_seq: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """The official call: a (T, N, 3, H, W) sequence through every stage."""

@@ -5,7 +5,13 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from sad_deploy.sad.layers import batch_to_seq, conv3x3, seq_to_batch
+from sad_deploy.sad.layers import (
+    batch_norm_fresh,
+    batch_to_seq,
+    can_add_into,
+    conv3x3,
+    seq_to_batch,
+)
 from sad_deploy.sad.neurons import LIF, MultiStepLIF
 
 
@@ -74,11 +80,11 @@ class SEWBlock(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         t, b = x.shape[:2]
-        y = self.bn1(self.conv1(x.flatten(0, 1)))
+        y = batch_norm_fresh(self.bn1, self.conv1(x.flatten(0, 1)))
         y = self.sn1(y.view(t, b, *y.shape[1:]))
-        y = self.bn2(self.conv2(y.flatten(0, 1)))
+        y = batch_norm_fresh(self.bn2, self.conv2(y.flatten(0, 1)))
         y = self.sn2(y.view(t, b, *y.shape[1:]))
-        return x + y
+        return y.add_(x) if can_add_into(y, x) else x + y
 
 
 class FuturePrediction(nn.Module):

@@ -32,6 +32,18 @@ def batch_norm_fresh(bn: nn.Module, x: torch.Tensor) -> torch.Tensor:
     return x
 
 
+def can_add_into(fresh: torch.Tensor, x: torch.Tensor) -> bool:
+    """Whether ``fresh.add_(x)`` may replace ``fresh + x`` (or ``x + fresh``).
+
+    For a `fresh` temporary nothing else reads (a block's last BN or LIF output), in eager
+    inference: IEEE addition commutes, so the bits are the same, without a new full-size
+    buffer. Callers keep the out-of-place sum for tracing, where its operand order is the graph's.
+    """
+    if torch.is_grad_enabled() or isinstance(fresh, torch.fx.Proxy):
+        return False
+    return x.dtype == fresh.dtype and x.shape == fresh.shape and fresh.is_contiguous()
+
+
 class SeqToANN(nn.Sequential):
     """Apply stateless layers to a (T, B, ...) sequence by folding time into the batch.
 

@@ -123,11 +123,11 @@ class LIF(nn.Module):
 
         In place where no autograd graph is recorded. ``h - v_th >= 0`` equals ``h >= v_th`` for
         finite floats (a difference of floats is zero only when they are equal), and
-        ``h * (1 - s)`` is ``h`` where s = 0 and a zero where s = 1 (its sign cannot matter).
+        ``h * 1[not fired]`` is ``h * (1 - s)`` for every h.
         """
         h = x / self.tau if v is None else torch.sub(x, v).div_(self.tau).add_(v)
         fired = h >= self.v_threshold
-        return fired.to(x.dtype), h.masked_fill_(fired, 0.0)
+        return fired.to(x.dtype), h.mul_(fired.logical_not())
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         s, self.v = self.step(x, self.v)
@@ -155,12 +155,40 @@ class MultiStepLIF(LIF):
 
     def forward(self, x_seq: torch.Tensor) -> torch.Tensor:
         v = self.v
-        reuse = self.inplace and not (torch.is_grad_enabled() and x_seq.requires_grad)
-        out = x_seq if reuse else torch.empty_like(x_seq)  # no list of T tensors plus a stack
-        for t in range(x_seq.shape[0]):
+        tracked = x_seq.requires_grad or (v is not None and v.requires_grad)
+        recording = torch.is_grad_enabled() and tracked
+        out = x_seq if self.inplace and not recording else torch.empty_like(x_seq)
+        if not recording:
+            self.v = self._run_inference(x_seq, out, v)
+            return out
+        for t in range(x_seq.shape[0]):  # no list of T tensors plus a stack
             out[t], v = self.step(x_seq[t], v)
         self.v = v
         return out
+
+    def _run_inference(
+        self, x_seq: torch.Tensor, out: torch.Tensor, v: torch.Tensor | None
+    ) -> torch.Tensor:
+        """All steps into ``out`` (may be ``x_seq``) without autograd; returns V_T.
+
+        The values of :meth:`_step_inference` step by step, with no full-size temporary and
+        no bool mask (comparisons that write floats are the fast ones): X_t - V lands in
+        ``out[t]`` (X_t is not read again), the charge accumulates in the membrane buffer
+        (``addcdiv`` with value 1 is V + (X_t - V) / tau, the same rounding), the spikes
+        overwrite ``out[t]`` and the reset multiplies by 1[H < v_th] = 1 - S (NaN included).
+        """
+        tau = torch.tensor(self.tau, dtype=x_seq.dtype)
+        v = None if v is None else v.clone()  # a stored state may still be read elsewhere
+        keep = torch.empty(x_seq.shape[1:], dtype=x_seq.dtype)
+        for t in range(x_seq.shape[0]):
+            if v is None:
+                v = torch.div(x_seq[t], self.tau)
+            else:
+                v.addcdiv_(torch.sub(x_seq[t], v, out=out[t]), tau)
+            torch.ge(v, self.v_threshold, out=out[t])
+            v.mul_(torch.lt(v, self.v_threshold, out=keep))
+        assert v is not None  # T >= 1
+        return v
 
 
 def reset_neurons(module: nn.Module) -> None:
