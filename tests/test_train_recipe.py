@@ -3,13 +3,11 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Iterator
 
 import pytest
 import torch
 
 from sad_deploy.data.synthetic import collate
-from sad_deploy.denormals import flushed_denormals
 from sad_deploy.errors import ConfigError, DataError
 from sad_deploy.sad import build_model
 from sad_deploy.train.cache import CachedDataset, scene_config_for
@@ -23,21 +21,7 @@ from sad_deploy.train.schedule import (
     planning_task_loss,
 )
 from sad_deploy.train.trainer import init_weights
-from tests.test_train import small_config
-
-
-@pytest.fixture(autouse=True)
-def flushed() -> Iterator[None]:
-    with flushed_denormals():  # denormals are ~100x slower; scoped, as hypothesis needs them
-        yield
-
-
-@pytest.fixture(autouse=True)
-def one_thread() -> Iterator[None]:
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+from tests.test_train import flushed, one_thread, small_config  # noqa: F401 (autouse fixtures)
 
 
 @pytest.fixture(scope="module")
