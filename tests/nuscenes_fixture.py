@@ -3,18 +3,20 @@
 One log (boston-seaport), one scene of 12 key frames at 2 Hz, 6 cameras (160x90 JPEGs), lidar
 sample_data for the ego poses, five annotated instances, a map expansion JSON with a drivable
 polygon (with a hole) and a lane divider, and CAN-bus pose/steering messages. The ego drives
-an arc at constant speed and yaw rate, so every pose is known in closed form (`Truth`).
+an arc at constant speed and yaw rate, so every pose is known in closed form (`Truth`, in
+`tests.nuscenes_truth`).
 """
 
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 from PIL import Image
+
+from tests.nuscenes_truth import Truth, quat, rot_z
 
 VERSION = "v1.0-fixture"
 SCENE = "scene-0001"
@@ -38,95 +40,6 @@ CAM_BASE = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
 N_SAMPLES = 12
 T0_US = 1_533_151_603_547_590
 REFERENCE_SAMPLE = 2  # map and static objects are laid out in this sample's flat frame
-
-
-def rot_z(yaw: float) -> np.ndarray:
-    """Rotation about z."""
-    c, s = np.cos(yaw), np.sin(yaw)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-
-
-def quat(rot: np.ndarray) -> list[float]:
-    """(w, x, y, z) of a proper rotation matrix (trace-positive branch is enough here)."""
-    m = rot
-    traces = [
-        np.trace(m),
-        m[0, 0] - m[1, 1] - m[2, 2],
-        m[1, 1] - m[0, 0] - m[2, 2],
-        m[2, 2] - m[0, 0] - m[1, 1],
-    ]
-    k = int(np.argmax(traces))
-    if k == 0:
-        w = np.sqrt(1 + traces[0]) / 2
-        q = [
-            w,
-            (m[2, 1] - m[1, 2]) / (4 * w),
-            (m[0, 2] - m[2, 0]) / (4 * w),
-            (m[1, 0] - m[0, 1]) / (4 * w),
-        ]
-    elif k == 1:
-        x = np.sqrt(1 + traces[1]) / 2
-        q = [
-            (m[2, 1] - m[1, 2]) / (4 * x),
-            x,
-            (m[0, 1] + m[1, 0]) / (4 * x),
-            (m[0, 2] + m[2, 0]) / (4 * x),
-        ]
-    elif k == 2:
-        y = np.sqrt(1 + traces[2]) / 2
-        q = [
-            (m[0, 2] - m[2, 0]) / (4 * y),
-            (m[0, 1] + m[1, 0]) / (4 * y),
-            y,
-            (m[1, 2] + m[2, 1]) / (4 * y),
-        ]
-    else:
-        z = np.sqrt(1 + traces[3]) / 2
-        q = [
-            (m[1, 0] - m[0, 1]) / (4 * z),
-            (m[0, 2] + m[2, 0]) / (4 * z),
-            (m[1, 2] + m[2, 1]) / (4 * z),
-            z,
-        ]
-    return [float(v) for v in q]
-
-
-@dataclass(frozen=True)
-class Truth:
-    """Closed-form ego motion of the fixture: an arc from (x0, y0) with heading yaw0."""
-
-    speed: float = 5.0
-    yaw_rate: float = 0.1
-    x0: float = 600.0
-    y0: float = 1200.0
-    yaw0: float = 0.3
-    steering: float = 0.12
-    cam_delay_s: tuple[float, ...] = field(default=(0.004, 0.012, 0.020, 0.028, 0.036, 0.044))
-
-    def pose(self, t: float) -> tuple[np.ndarray, float]:
-        """World position (3,) and yaw at scene time t (s)."""
-        yaw = self.yaw0 + self.yaw_rate * t
-        r = self.speed / self.yaw_rate
-        pos = np.array(
-            [
-                self.x0 + r * (np.sin(yaw) - np.sin(self.yaw0)),
-                self.y0 - r * (np.cos(yaw) - np.cos(self.yaw0)),
-                0.0,
-            ]
-        )
-        return pos, yaw
-
-    def world_from_ego(self, t: float) -> np.ndarray:
-        """4x4 ego pose at time t."""
-        pos, yaw = self.pose(t)
-        out = np.eye(4)
-        out[:3, :3], out[:3, 3] = rot_z(yaw), pos
-        return out
-
-    def to_world(self, sample: int, local: np.ndarray) -> np.ndarray:
-        """(N, 3) points of a sample's ego frame in world coordinates."""
-        m = self.world_from_ego(sample * 0.5)
-        return local @ m[:3, :3].T + m[:3, 3]
 
 
 def _token(kind: str, *parts: object) -> str:

@@ -1,13 +1,11 @@
-"""Tests of the hardware-profile schema, the shipped profiles and the loader's error lines."""
+"""Tests of the hardware-profile schema, the shipped profiles, inheritance and the accessors."""
 
 from __future__ import annotations
 
 import copy
 from pathlib import Path
-from typing import Any
 
 import pytest
-import yaml
 from pydantic import BaseModel, ValidationError
 
 from sad_deploy import hwprofile as hp
@@ -20,6 +18,7 @@ from sad_deploy.hwprofile import (
     profiles_dir,
     validate_files,
 )
+from tests.hwprofile_files import loihi1_raw, write_profile
 
 SHIPPED = (
     "abstract-45nm",
@@ -31,22 +30,6 @@ SHIPPED = (
     "speck",
     "spinnaker2",
 )
-
-
-def _loihi1_raw() -> dict[str, Any]:
-    return yaml.safe_load((profiles_dir() / "loihi1.yaml").read_text())
-
-
-def _write(tmp_path: Path, name: str, data: dict[str, Any] | str) -> Path:
-    path = tmp_path / name
-    path.write_text(data if isinstance(data, str) else yaml.safe_dump(data))
-    return path
-
-
-def _broken(tmp_path: Path, section: str, key: str, value: object) -> Path:
-    data = copy.deepcopy(_loihi1_raw())
-    data[section][key] = value
-    return _write(tmp_path, f"broken-{section}-{key}.yaml", data)
 
 
 # ---- shipped profiles --------------------------------------------------------------------
@@ -152,18 +135,18 @@ def test_loihi2_inherits_loihi1_and_overrides() -> None:
 
 
 def test_inherits_sibling_file_first(tmp_path: Path) -> None:
-    parent = copy.deepcopy(_loihi1_raw())
+    parent = copy.deepcopy(loihi1_raw())
     parent["name"] = "myparent"
     parent["energy"]["synop_pj"] = {"v": 1.0, "kind": "est", "src": "D18"}
-    _write(tmp_path, "myparent.yaml", parent)
+    write_profile(tmp_path, "myparent.yaml", parent)
     child = {"schema_version": 1, "name": "mychild", "inherits": "myparent"}
-    profile = load_profile(_write(tmp_path, "mychild.yaml", child))
+    profile = load_profile(write_profile(tmp_path, "mychild.yaml", child))
     assert profile.name == "mychild"
     assert profile.require("energy.synop_pj") == 1.0
 
 
 def test_child_must_name_itself(tmp_path: Path) -> None:
-    path = _write(tmp_path, "noname.yaml", {"inherits": "loihi1"})
+    path = write_profile(tmp_path, "noname.yaml", {"inherits": "loihi1"})
     assert validate_files([path]) == [
         f"{path}: name: expected a value (required field) (got nothing)"
     ]
@@ -173,159 +156,6 @@ def test_deep_merge_semantics() -> None:
     base = {"a": {"b": 1, "c": [1, 2]}, "d": 3}
     child = {"a": {"c": [9], "e": None}, "d": None}
     assert hp.deep_merge(base, child) == {"a": {"b": 1, "c": [9], "e": None}, "d": None}
-
-
-# ---- error lines -------------------------------------------------------------------------
-
-
-@pytest.mark.parametrize(
-    ("section", "key", "value", "field", "expected", "got"),
-    [
-        ("chip", "cores", "many", "chip.cores", "expected a number or {v:", "'many'"),
-        (
-            "energy",
-            "synop_pj",
-            {"v": -1, "kind": "sim", "src": "D18"},
-            "energy.synop_pj",
-            "expected a value >= 0",
-            "'v': -1",
-        ),
-        (
-            "energy",
-            "synop_pj",
-            {"v": 1, "kind": "sim"},
-            "energy.synop_pj",
-            "expected both `kind` and `src`",
-            "'kind': 'sim'",
-        ),
-        (
-            "energy",
-            "synop_pj",
-            23.6,
-            "energy.synop_pj",
-            "energy, latency and power values need a kind and a source",
-            "23.6",
-        ),
-        (
-            "energy",
-            "synop_pj",
-            {"v": 1, "kind": "sim", "src": "NOPE"},
-            "energy.synop_pj.src",
-            "expected a key of the sources table (D18, D21",
-            "'NOPE'",
-        ),
-        (
-            "energy",
-            "synop_jp",
-            {"v": 1, "kind": "sim", "src": "D18"},
-            "energy.synop_jp",
-            "no such field",
-            "'v': 1",
-        ),
-        (
-            "energy",
-            "synop_pj",
-            {"v": 1, "kind": "guess", "src": "D18"},
-            "energy.synop_pj.kind",
-            "expected 'spec', 'sim', 'meas', 'vendor', 'derived' or 'est'",
-            "'guess'",
-        ),
-        (
-            "numerics",
-            "overflow",
-            "clip",
-            "numerics.overflow",
-            "expected 'saturate' or 'wrap'",
-            "'clip'",
-        ),
-        ("numerics", "decay_bits", 2.5, "numerics.decay_bits", "expected a whole number", "2.5"),
-        ("chip", "cores", 1000, "chip", "cores_per_tile >= cores", "1000"),
-    ],
-)
-def test_broken_profile_error_line(
-    tmp_path: Path, section: str, key: str, value: object, field: str, expected: str, got: str
-) -> None:
-    path = _broken(tmp_path, section, key, value)
-    lines = validate_files([path])
-    assert len(lines) == 1, lines
-    prefix = f"{path}: {field}: "
-    assert lines[0].startswith(prefix), lines[0]
-    assert expected in lines[0]
-    assert lines[0].endswith(")")
-    assert got in lines[0].split(" (got ", 1)[1]
-
-
-def test_several_problems_give_several_lines(tmp_path: Path) -> None:
-    data = copy.deepcopy(_loihi1_raw())
-    data["energy"]["synop_pj"] = {"v": -1, "kind": "sim", "src": "D18"}
-    data["latency"]["synop_ns"] = "fast"
-    data["core"]["typo"] = 1
-    lines = validate_files([_write(tmp_path, "many.yaml", data)])
-    fields = sorted(line.split(": ")[1] for line in lines)
-    assert fields == ["core.typo", "energy.synop_pj", "latency.synop_ns"]
-
-
-def test_bad_yaml_names_file_and_line(tmp_path: Path) -> None:
-    path = _write(tmp_path, "bad.yaml", "schema_version: 1\nchip:\n  cores: [1, 2\nname: x\n")
-    (line,) = validate_files([path])
-    assert line.startswith(f"{path}:4:") and "invalid YAML" in line
-
-
-def test_duplicate_key_is_refused(tmp_path: Path) -> None:
-    path = _write(tmp_path, "dup.yaml", "name: a\nsources: {}\nname: b\n")
-    (line,) = validate_files([path])
-    assert line.startswith(f"{path}:3:1: invalid YAML: duplicate key 'name'")
-
-
-def test_yaml_on_is_not_a_boolean(tmp_path: Path) -> None:
-    data = copy.deepcopy(_loihi1_raw())
-    del data["description"]
-    profile = load_profile(_write(tmp_path, "on.yaml", yaml.safe_dump(data) + "description: ON\n"))
-    assert profile.description == "ON"
-
-
-def test_inheritance_cycle_and_unknown_parent(tmp_path: Path) -> None:
-    a = _write(tmp_path, "cyc-a.yaml", {"name": "cyc-a", "inherits": "cyc-b"})
-    _write(tmp_path, "cyc-b.yaml", {"name": "cyc-b", "inherits": "cyc-a"})
-    orphan = _write(tmp_path, "orphan.yaml", {"name": "orphan", "inherits": "no-such-chip"})
-    cycle, missing = validate_files([a, orphan])
-    assert cycle == f"{a}: inherits: expected no inheritance cycle (got cyc-a -> cyc-b -> cyc-a)"
-    assert missing.startswith(f"{orphan}: inherits: expected the name of a profile")
-    assert missing.endswith("(got 'no-such-chip')")
-
-
-def test_missing_file_and_top_level_list(tmp_path: Path) -> None:
-    listed = _write(tmp_path, "list.yaml", "- 1\n- 2\n")
-    lines = validate_files([tmp_path / "absent.yaml", listed])
-    assert lines == [
-        f"{tmp_path / 'absent.yaml'}: (file): expected an existing YAML file (got nothing)",
-        f"{listed}: (top level): expected a mapping of profile fields (got list)",
-    ]
-
-
-def test_load_profile_raises_profile_error_never_validation_error(tmp_path: Path) -> None:
-    path = _broken(tmp_path, "energy", "synop_pj", {"v": -1, "kind": "sim", "src": "D18"})
-    with pytest.raises(ProfileError, match=r"energy\.synop_pj: expected a value >= 0") as info:
-        load_profile(path)
-    assert str(path) in str(info.value)
-    assert not isinstance(info.value, ValidationError)
-
-
-def test_unknown_profile_name_lists_shipped() -> None:
-    with pytest.raises(ProfileError, match=r"shipped profiles: .*loihi2"):
-        load_profile("loihi9")
-    assert load_profile("loihi2.yaml").name == "loihi2"
-    with pytest.raises(ProfileError, match="no such profile file"):
-        load_profile("nowhere/loihi9.yaml")
-
-
-def test_env_var_overrides_profile_dir(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    data = copy.deepcopy(_loihi1_raw())
-    data["name"] = "mychip"
-    _write(tmp_path, "mychip.yaml", data)
-    monkeypatch.setenv(hp.ENV_VAR, str(tmp_path))
-    assert list_profiles() == ["mychip"]
-    assert load_profile("mychip").name == "mychip"
 
 
 # ---- accessors ---------------------------------------------------------------------------
@@ -364,7 +194,7 @@ def test_profiles_are_frozen() -> None:
 
 
 def test_direct_construction_checks_sources() -> None:
-    data = copy.deepcopy(_loihi1_raw())
+    data = copy.deepcopy(loihi1_raw())
     data["energy"]["synop_pj"]["src"] = "NOPE"
     with pytest.raises(ValidationError, match=r"energy\.synop_pj\.src"):
         HardwareProfile.model_validate(data)

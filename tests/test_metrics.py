@@ -246,8 +246,14 @@ def test_planning_metric_shape_checks() -> None:
     ("grid", "ego"),
     [
         (BevGrid(), EgoBox()),
-        (BevGrid((-30.0, 30.0, 0.25), (-20.0, 20.0, 0.4)), EgoBox(2.1, 5.3, 0.0)),
-        (BevGrid((-10.0, 10.0, 1.0), (-10.0, 10.0, 1.0)), EgoBox(1.3, 3.7, 0.8)),
+        (
+            BevGrid((-30.0, 30.0, 0.25), (-20.0, 20.0, 0.4)),
+            EgoBox(width=2.1, length=5.3, rear_offset=0.0),
+        ),
+        (
+            BevGrid((-10.0, 10.0, 1.0), (-10.0, 10.0, 1.0)),
+            EgoBox(width=1.3, length=3.7, rear_offset=0.8),
+        ),
     ],
 )
 def test_footprint_matches_an_independent_point_in_polygon(grid: BevGrid, ego: EgoBox) -> None:

@@ -87,9 +87,11 @@ def test_end_to_end_forward_matches_every_spike_and_output(model: SAD, bundle: B
         recorder.close()
     assert recorder.binary
     expected = bundle.stats["spike_sha256_per_call"]
-    # The encoder runs one image at a time in eval, so its layers are called once per image and
-    # their hashes (over all 18 images) cannot be compared call by call; the encoder outputs
-    # below are compared exactly instead. Every other forward layer is compared by hash.
+    # In eval the encoder's first stage (downsample1_1, ConvBlock1_1) runs two images at a time
+    # (Encoder.first_stage_chunk), so its layers are called once per pair of images and their
+    # hashes (each over all 18 images) cannot be compared call by call; the encoder's layers are
+    # left out and its outputs are compared exactly below instead. Every other forward layer is
+    # compared by hash.
     forward_layers = [n for n in expected if not n.startswith(("planning.", "encoder."))]
     assert len(forward_layers) == 45
     mismatched = [n for n in forward_layers if recorder.calls.get(n) != expected[n]]

@@ -2,7 +2,8 @@
 
 The official labels are drawn with `cv2.fillPoly` (boxes, map polygons) and
 `cv2.polylines(..., thickness=2)` (map lines) on integer vertices. `fill_polygon` reproduces
-fillPoly's rule: the even-odd scanline interior at integer pixel centres plus the 8-connected
+fillPoly's rule: the even-odd scanline interior at integer pixel centres (the crossings of
+`sad_deploy.sad.bev_grid.even_odd_crossings`, spans closed at both ends) plus the 8-connected
 Bresenham outline of every edge. `draw_polyline` marks the pixels within half the thickness of
 a segment, which is what OpenCV's thick-line rectangle plus round caps covers.
 """
@@ -12,6 +13,8 @@ from __future__ import annotations
 import itertools
 
 import numpy as np
+
+from sad_deploy.sad.bev_grid import even_odd_crossings
 
 
 def _edge_pixels(p0: np.ndarray, p1: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -86,19 +89,14 @@ def fill_polygon(mask: np.ndarray, vertices: np.ndarray, value: float) -> None:
         clipped = _clip_line((int(a[0]), int(a[1])), (int(b[0]), int(b[1])), mask.shape[:2])
         if clipped is not None:
             _put(mask, *_edge_pixels(np.array(clipped[0]), np.array(clipped[1])), value)
-    slanted = pts[:, 1] != nxt[:, 1]
-    p, q = pts[slanted].astype(np.float64), nxt[slanted].astype(np.float64)
-    if len(p) == 0:
-        return
     lo = max(int(pts[:, 1].min()), 0)
     hi = min(int(pts[:, 1].max()), mask.shape[0] - 1)
-    y_min, y_max = np.minimum(p[:, 1], q[:, 1]), np.maximum(p[:, 1], q[:, 1])
-    for row in range(lo, hi + 1):
-        # Half-open edges [y_min, y_max) count each vertex crossing once (even-odd rule).
-        hit = (y_min <= row) & (row < y_max)
-        xs = np.sort(
-            p[hit, 0] + (row - p[hit, 1]) * (q[hit, 0] - p[hit, 0]) / (q[hit, 1] - p[hit, 1])
-        )
+    p, q = pts.astype(np.float64), nxt.astype(np.float64)
+    rows = np.arange(lo, hi + 1, dtype=np.float64)
+    hits, crossing = even_odd_crossings(p[:, 1], p[:, 0], q[:, 1], q[:, 0], rows)
+    for k, row in enumerate(range(lo, hi + 1)):
+        # fillPoly's interior: from each crossing to the next, both ends included.
+        xs = np.sort(crossing[hits[:, k], k])
         for xa, xb in zip(xs[0::2], xs[1::2], strict=False):
             c0, c1 = max(int(np.ceil(xa)), 0), min(int(np.floor(xb)), mask.shape[1] - 1)
             if c0 <= c1:

@@ -1,10 +1,9 @@
-"""World model of the synthetic driving scenes: configuration, road, agents and the ego track.
+"""World model of the synthetic driving scenes: configuration, the ego track and the scene.
 
-World frame = road frame: the road centreline starts at the origin heading +x and bends with a
-constant signed curvature ``kappa`` (positive = to the left; 0 = straight). A ground point is
-described by its arclength ``s`` along the centreline and its signed lateral offset ``d`` (left
-positive). Frame k of a scene is at time ``(k - (past_frames - 1)) * frame_dt``, so the present
-frame is at t = 0; one frame beyond the window is simulated for the last ego motion.
+The road (`sad_deploy.data.road`, whose frame is the world frame) and the traffic on it
+(`sad_deploy.data.traffic`) live in their own modules; their public names are re-exported here.
+Frame k of a scene is at time ``(k - (past_frames - 1)) * frame_dt``, so the present frame is at
+t = 0; one frame beyond the window is simulated for the last ego motion.
 """
 
 from __future__ import annotations
@@ -16,11 +15,29 @@ import numpy as np
 
 from sad_deploy.data.camera import RIG, ImageGeometry
 from sad_deploy.data.render import Look, sample_look
+from sad_deploy.data.road import Road
+from sad_deploy.data.traffic import PEDESTRIAN, VEHICLE, Agents, sample_agents
 from sad_deploy.errors import ConfigError
 from sad_deploy.sad.bev_grid import BevGrid
 
 if TYPE_CHECKING:
     from sad_deploy.sad.config import SADConfig
+
+__all__ = [
+    "ALL_CAMERAS",
+    "PEDESTRIAN",
+    "VEHICLE",
+    "Agents",
+    "EgoTrack",
+    "Road",
+    "Scene",
+    "SceneConfig",
+    "ego_world_pose",
+    "frame_times",
+    "generate_scene",
+    "sample_agents",
+    "sample_ego",
+]
 
 Bound = tuple[float, float, float]
 ALL_CAMERAS: tuple[str, ...] = tuple(spec.name for spec in RIG)
@@ -118,207 +135,6 @@ class SceneConfig:
     def bev_grid(self) -> BevGrid:
         """The BEV label grid (x forward, y left)."""
         return BevGrid(self.x_bound, self.y_bound)
-
-
-VEHICLE, PEDESTRIAN = 0, 1
-_CAR_COLOURS = np.array(
-    [
-        [0.85, 0.85, 0.83],
-        [0.12, 0.12, 0.14],
-        [0.60, 0.62, 0.65],
-        [0.70, 0.10, 0.10],
-        [0.12, 0.22, 0.60],
-        [0.35, 0.36, 0.38],
-        [0.78, 0.70, 0.52],
-        [0.15, 0.42, 0.22],
-    ]
-)
-
-
-def _sinc_terms(kappa: float, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """sin(k s)/k and (1 - cos(k s))/k, written so that k = 0 is exact (straight road)."""
-    along = s * np.sinc(kappa * s / np.pi)
-    side = 0.5 * kappa * s**2 * np.sinc(kappa * s / (2.0 * np.pi)) ** 2
-    return along, side
-
-
-@dataclass(frozen=True, slots=True)
-class Road:
-    """A constant-curvature road: lanes indexed 0 (rightmost) .. n_lanes - 1, sidewalks outside."""
-
-    kappa: float
-    n_lanes: int
-    lane_width: float
-    sidewalk_width: float
-    two_way: bool
-
-    @classmethod
-    def sample(cls, rng: np.random.Generator, curved_prob: float) -> Road:
-        """Random road: 2-4 lanes, radius 60-250 m when curved, one- or two-way."""
-        kappa = 0.0
-        if rng.random() < curved_prob:
-            kappa = float(rng.choice([-1.0, 1.0]) / rng.uniform(60.0, 250.0))
-        n_lanes = int(rng.integers(2, 5))
-        return cls(kappa, n_lanes, rng.uniform(3.2, 3.8), rng.uniform(2.0, 4.0), rng.random() < 0.6)
-
-    @property
-    def half_width(self) -> float:
-        """Half the width of the drivable surface."""
-        return 0.5 * self.n_lanes * self.lane_width
-
-    def lane_centre(self, lane: int) -> float:
-        """Lateral offset of a lane centre."""
-        return (lane - 0.5 * (self.n_lanes - 1)) * self.lane_width
-
-    def lane_direction(self, lane: int) -> int:
-        """+1 if traffic in the lane drives towards +s, -1 if it is oncoming."""
-        return -1 if self.two_way and self.lane_centre(lane) > 1e-6 else 1
-
-    def forward_lanes(self) -> list[int]:
-        """Lanes the ego may drive in."""
-        return [k for k in range(self.n_lanes) if self.lane_direction(k) == 1]
-
-    def dividers(self) -> tuple[np.ndarray, np.ndarray]:
-        """Offsets of the interior lane dividers and whether each separates the two directions."""
-        ks = np.arange(1, self.n_lanes)
-        offsets = (ks - 0.5 * self.n_lanes) * self.lane_width
-        centre = [
-            self.lane_direction(k - 1) != self.lane_direction(k) for k in range(1, self.n_lanes)
-        ]
-        return offsets, np.array(centre, dtype=bool)
-
-    def point(self, s: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """World (x, y) of road coordinates (s, d)."""
-        along, side = _sinc_terms(self.kappa, np.asarray(s, dtype=np.float64))
-        psi = self.kappa * np.asarray(s)
-        return along - d * np.sin(psi), side + d * np.cos(psi)
-
-    def heading(self, s: np.ndarray) -> np.ndarray:
-        """Tangent direction of the centreline at arclength s."""
-        return self.kappa * np.asarray(s, dtype=np.float64)
-
-    def to_road(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Road coordinates (s, d) of world points; exact inverse of `point` for |k s| < pi."""
-        if self.kappa == 0.0:
-            return np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64)
-        k = self.kappa
-        vx, vy = x, y - 1.0 / k
-        s = np.arctan2(k * vx, -k * vy) / k
-        d = 1.0 / k - np.sign(k) * np.hypot(vx, vy)
-        return s, d
-
-
-@dataclass(frozen=True, slots=True)
-class Agents:
-    """Boxes that move with the scene: vehicles and pedestrians."""
-
-    kind: np.ndarray  # (K,) VEHICLE or PEDESTRIAN
-    size: np.ndarray  # (K, 3) length, width, height
-    colour: np.ndarray  # (K, 3) RGB in [0, 1]
-    poses: np.ndarray  # (T + 1, K, 3) world x, y, yaw per simulated frame
-
-    def __len__(self) -> int:
-        return int(self.kind.shape[0])
-
-
-@dataclass(frozen=True, slots=True)
-class _Track:
-    """An agent that keeps its lateral offset and moves along s at constant speed."""
-
-    kind: int
-    size: tuple[float, float, float]
-    colour: np.ndarray
-    s0: float
-    speed: float
-    d: float
-    yaw_offset: float
-
-
-def _clear_of(
-    track: _Track, others: list[tuple[np.ndarray, float, float, float]], times: np.ndarray
-) -> bool:
-    """True if the track keeps a margin from every (s(t), d, length, width) footprint."""
-    s = track.s0 + track.speed * times
-    for s_other, d_other, length, width in others:
-        near_s = np.abs(s - s_other) < 0.5 * (track.size[0] + length) + 2.0
-        near_d = np.abs(track.d - d_other) < 0.5 * (track.size[1] + width) + 0.3
-        if np.any(near_s & near_d):
-            return False
-    return True
-
-
-def _vehicle(rng: np.random.Generator, road: Road, lane: int, ego_speed: float) -> _Track:
-    direction = road.lane_direction(lane)
-    if rng.random() < 0.85:
-        size = (rng.uniform(3.9, 4.9), rng.uniform(1.75, 2.0), rng.uniform(1.45, 1.8))
-    else:
-        size = (rng.uniform(6.0, 10.0), rng.uniform(2.3, 2.6), rng.uniform(2.6, 3.4))
-    # Traffic with the ego keeps a similar speed so that few candidates are rejected.
-    speed = rng.uniform(2.0, 13.0) if direction < 0 else max(0.0, ego_speed + rng.uniform(-2, 2))
-    colour = np.clip(
-        _CAR_COLOURS[rng.integers(len(_CAR_COLOURS))] + rng.uniform(-0.05, 0.05, 3), 0, 1
-    )
-    yaw = 0.0 if direction > 0 else np.pi
-    return _Track(
-        VEHICLE, size, colour, rng.uniform(-60, 110), direction * speed, road.lane_centre(lane), yaw
-    )
-
-
-def _pedestrian(rng: np.random.Generator, road: Road, side: float) -> _Track:
-    size = (rng.uniform(0.5, 0.8), rng.uniform(0.5, 0.7), rng.uniform(1.55, 1.9))
-    d = side * (road.half_width + rng.uniform(0.4, road.sidewalk_width - 0.4))
-    speed = rng.uniform(0.5, 1.6) * rng.choice([-1.0, 1.0]) if rng.random() < 0.8 else 0.0
-    yaw = (0.0 if speed >= 0 else np.pi) if speed != 0 else rng.uniform(-np.pi, np.pi)
-    colour = rng.uniform(0.15, 0.9, 3)
-    return _Track(PEDESTRIAN, size, colour, rng.uniform(-60, 110), speed, d, yaw)
-
-
-def sample_agents(
-    rng: np.random.Generator,
-    road: Road,
-    times: np.ndarray,
-    ego_sd: np.ndarray,
-    vehicle_density: float,
-    pedestrian_density: float,
-) -> Agents:
-    """Vehicles in every lane and pedestrians on both sidewalks, none overlapping the ego."""
-    span = 1.7  # hundreds of metres of road over which agents are spread
-    ego_speed = float(np.mean(np.diff(ego_sd[:, 0]) / np.diff(times)))
-    footprints: list[tuple[np.ndarray, float, float, float]] = [
-        (ego_sd[:, 0], float(d), 4.084, 1.85) for d in np.unique(ego_sd[:, 1].round(3))
-    ]
-    tracks: list[_Track] = []
-    for lane in range(road.n_lanes):
-        for _ in range(rng.poisson(vehicle_density * span)):
-            track = _vehicle(rng, road, lane, ego_speed)
-            if _clear_of(track, footprints, times):
-                tracks.append(track)
-                footprints.append((track.s0 + track.speed * times, track.d, *track.size[:2]))
-    for side in (-1.0, 1.0):
-        tracks.extend(
-            _pedestrian(rng, road, side) for _ in range(rng.poisson(pedestrian_density * span))
-        )
-    return _agents_from_tracks(road, tracks, times)
-
-
-def _agents_from_tracks(road: Road, tracks: list[_Track], times: np.ndarray) -> Agents:
-    if not tracks:
-        return Agents(
-            np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros((0, 3)), np.zeros((len(times), 0, 3))
-        )
-    s = (
-        np.array([t.s0 for t in tracks])[None, :]
-        + np.array([t.speed for t in tracks])[None, :] * times[:, None]
-    )
-    d = np.broadcast_to(np.array([t.d for t in tracks]), s.shape)
-    x, y = road.point(s, d)
-    yaw = road.heading(s) + np.array([t.yaw_offset for t in tracks])[None, :]
-    return Agents(
-        kind=np.array([t.kind for t in tracks], dtype=np.int64),
-        size=np.array([t.size for t in tracks], dtype=np.float64),
-        colour=np.stack([t.colour for t in tracks]),
-        poses=np.stack([x, y, yaw], axis=-1),
-    )
 
 
 @dataclass(frozen=True, slots=True)

@@ -112,7 +112,8 @@ def cost_function(op: TrajectoryCost) -> sad_cost.CostFunction:
         rule=op.rule,
     )
     grid = bev_grid.BevGrid(op.x_bound, op.y_bound)
-    return sad_cost.CostFunction(grid, bev_grid.EgoBox(op.ego_length, op.ego_width), weights)
+    ego = bev_grid.EgoBox(length=op.ego_length, width=op.ego_width)
+    return sad_cost.CostFunction(grid, ego, weights)
 
 
 def _mask(p: torch.Tensor, strict: bool) -> torch.Tensor:

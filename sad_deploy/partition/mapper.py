@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
 
@@ -15,10 +14,11 @@ from sad_deploy.partition import errors as perr
 from sad_deploy.partition.bound import lower_bound
 from sad_deploy.partition.choose import choose_tile, fewest_parts, psum_bits
 from sad_deploy.partition.groups import NeuronGroup, find_groups
-from sad_deploy.partition.hypergraph import pair_terms, traffic_costs
+from sad_deploy.partition.hypergraph import PairTerm, pair_terms, traffic_costs
+from sad_deploy.partition.mesh import MeshMapping, chip_count, map_to_mesh
 from sad_deploy.partition.pack import packed_cores
-from sad_deploy.partition.place import SliceInfo, chip_mesh_shape, core_geometry, sequential_cores
-from sad_deploy.partition.placement import CorePositions, Placement, SliceTable, Traffic
+from sad_deploy.partition.place import SliceInfo, sequential_cores
+from sad_deploy.partition.placement import Placement, SliceTable, Traffic
 from sad_deploy.partition.reads import (
     consumer_masks,
     max_parts,
@@ -26,7 +26,6 @@ from sad_deploy.partition.reads import (
     split_ops,
     synapse_channels,
 )
-from sad_deploy.partition.refine import refine_chips, refine_swaps
 from sad_deploy.partition.resources import bits_per_synapse, group_resources
 from sad_deploy.partition.split import (
     RESOURCES,
@@ -213,8 +212,9 @@ def _slice_table(graph: Graph, plan: Plan, name: str, cores: np.ndarray) -> Slic
     )
 
 
-def _split_notes(plan: Plan) -> list[str]:
-    notes = [
+def _notes(plan: Plan, default_rate: float, multiplex_batch: bool) -> list[str]:
+    notes = [f"rates: {default_rate} spikes/neuron/step where a group has no calibrated rate"]
+    notes += [
         f"input-channel split: {name} in {t.parts} parts per tile, partial sums to the soma "
         "core as graded spikes every step"
         for name, t in plan.tilings.items()
@@ -225,16 +225,9 @@ def _split_notes(plan: Plan) -> list[str]:
             f"{len(plan.coarse)} groups tiled as optimized: sequential fill left their "
             "producers more destination slices than fan-out edges"
         )
+    if multiplex_batch:
+        notes.append("batch axis time-multiplexed: latency of multi-image stages x batch size")
     return notes
-
-
-def _allowed_chips(profile: HardwareProfile, chips: int | None) -> float:
-    if chips is not None:
-        return float(chips)
-    if profile.chips > 1:
-        return float(profile.chips)
-    max_chips = profile.system.max_chips
-    return float(max_chips.v) if max_chips is not None else math.inf
 
 
 def _node_groups(graph: Graph, plan: Plan) -> tuple[dict[str, str], tuple[str, ...]]:
@@ -286,15 +279,27 @@ def _assign(plan: Plan, strategy: str) -> dict[str, np.ndarray]:
     return packed_cores(infos, limits)
 
 
-def _geometry(
-    profile: HardwareProfile, n_slots: int, n_chips: int, snake: bool
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, tuple[int, ...]]:
-    if profile.is_unconstrained:
-        zeros = np.zeros(n_slots, dtype=np.int64)
-        return zeros, np.arange(n_slots), np.zeros((n_slots, 3), np.int64), zeros[:, None], (1,)
-    shape = chip_mesh_shape(profile, n_chips)
-    chip, local, xyz, coords = core_geometry(profile, n_slots, shape, snake)
-    return chip, local, xyz, coords, shape
+def _traffic(
+    graph: Graph,
+    plan: Plan,
+    terms: list[PairTerm],
+    mesh: MeshMapping,
+    rates: Mapping[str, float],
+    default_rate: float,
+) -> Traffic:
+    """Rate-weighted traffic between the placed cores and across the host boundary."""
+    costs = traffic_costs(terms, mesh.cores, mesh.xyz, mesh.chip)
+    to_host, to_core = _host_traffic(graph, plan, rates, default_rate)
+    return Traffic(
+        packets=costs.packets,
+        intra_core_pairs=costs.intra,
+        spike_hops=costs.hops,
+        chip_crossings=costs.chip_crossings,
+        core_to_host_spikes=to_host,
+        host_to_core_values=to_core,
+        exact=costs.exact,
+        partial_sum_packets=costs.partial,
+    )
 
 
 def partition(
@@ -313,61 +318,25 @@ def partition(
     rates = dict(rates or {})
     plan = plan_tilings(graph, profile, strategy, rates, default_rate, multiplex_batch)
     cores = _assign(plan, strategy)
-    n_cores = 1 + max((int(c.max()) for c in cores.values() if len(c)), default=-1)
-    per_chip = n_cores if profile.is_unconstrained else (profile.cores_per_chip or 1)
-    per_chip = max(per_chip, 1)
-    n_chips = max(1, math.ceil(n_cores / per_chip))
-    allowed = _allowed_chips(profile, chips)
-    if n_chips > allowed:
-        raise perr.too_many_chips(n_cores, n_chips, int(allowed), per_chip, profile.name)
+    counts = chip_count(profile, cores, chips)
     terms = pair_terms(graph, plan.groups, plan.tilings, rates, default_rate)
-    notes = [f"rates: {default_rate} spikes/neuron/step where a group has no calibrated rate"]
-    notes += _split_notes(plan)
-    if multiplex_batch:
-        notes.append("batch axis time-multiplexed: latency of multi-image stages x batch size")
-    if strategy == "optimized" and not profile.is_unconstrained:
-        perm, how = refine_chips(terms, cores, n_cores, per_chip)
-        cores = {k: perm[v] for k, v in cores.items()}
-        notes.append(f"chips: {how}")
-    n_slots = n_chips * per_chip
-    chip, local, xyz, _, shape = _geometry(profile, n_slots, n_chips, strategy == "optimized")
-    if strategy == "optimized":
-        pos = refine_swaps(terms, cores, xyz, n_slots)
-        cores = {k: pos[v] for k, v in cores.items()}
-    costs = traffic_costs(terms, cores, xyz, chip)
-    to_host, to_core = _host_traffic(graph, plan, rates, default_rate)
+    mesh = map_to_mesh(profile, strategy, terms, cores, counts)
+    positions = mesh.positions()
     node_group, host_nodes = _node_groups(graph, plan)
-    all_cores = [v for v in cores.values() if len(v)]
-    taken = np.zeros(n_slots, dtype=bool)
-    for arr in all_cores:  # a mask, not np.unique: millions of cores, no sort needed
-        taken[arr] = True
-    used = np.flatnonzero(taken).astype(np.int64)
-    positions = CorePositions(used, chip[used], local[used], xyz[used])
-    slices = tuple(_slice_table(graph, plan, n, cores[n]) for n in plan.tilings)
-    traffic = Traffic(
-        packets=costs.packets,
-        intra_core_pairs=costs.intra,
-        spike_hops=costs.hops,
-        chip_crossings=costs.chip_crossings,
-        core_to_host_spikes=to_host,
-        host_to_core_values=to_core,
-        exact=costs.exact,
-        partial_sum_packets=costs.partial,
-    )
     return Placement(
         profile=profile.name,
         strategy=strategy,
-        slices=slices,
+        slices=tuple(_slice_table(graph, plan, n, mesh.cores[n]) for n in plan.tilings),
         positions=positions,
         node_group=node_group,
         host_nodes=host_nodes,
         host_groups=plan.host_groups,
-        traffic=traffic,
-        cores_used=len(used),
-        chips_used=int(np.count_nonzero(np.bincount(positions.chip))) if len(used) else 0,
+        traffic=_traffic(graph, plan, terms, mesh, rates, default_rate),
+        cores_used=len(positions.core),
+        chips_used=int(np.count_nonzero(np.bincount(positions.chip))) if len(positions.core) else 0,
         core_lower_bound=lower_bound(graph, plan.groups, plan.tilings, plan.ctx),
-        cores_per_chip=per_chip,
-        chip_shape=shape,
+        cores_per_chip=mesh.per_chip,
+        chip_shape=mesh.shape,
         default_rate=default_rate,
-        notes=tuple(notes),
+        notes=(*_notes(plan, default_rate, multiplex_batch), *mesh.notes),
     )

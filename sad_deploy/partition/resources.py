@@ -228,6 +228,50 @@ def _path_taps(graph: Graph, path: tuple[Step, ...]) -> int:
     return taps
 
 
+def _synapse_terms(
+    graph: Graph, term: Term, box: Box, sharing: bool, parts: int
+) -> tuple[tuple[float, Factors], tuple[float, Factors]]:
+    """(synapses, stored synapses) of one synapse term: a shared conv stores only its weights."""
+    synapses = _conv_factors(graph, term, box, False, parts)
+    if sharing and isinstance(graph.node(term.value).op, Conv2d):
+        return synapses, _conv_factors(graph, term, box, True, parts)
+    return synapses, synapses
+
+
+def _dendrite_terms(
+    graph: Graph, group: NeuronGroup, box: Box, sharing: bool, parts: int, neuron_f: Factors
+) -> tuple[
+    list[tuple[float, Factors]],
+    list[tuple[float, Factors]],
+    dict[tuple[str, str], list[Box]],
+    dict[tuple[str, str], list[list[IntArray]]],
+]:
+    """Synapse and stored-synapse terms, and per source value its boxes and per-axis counts.
+
+    A term with none of the group's synapse ops on its path (a direct spike or host input)
+    adds its path's glue_taps synapses per neuron (module docstring).
+    """
+    syn: list[tuple[float, Factors]] = []
+    mem: list[tuple[float, Factors]] = []
+    by_source: dict[tuple[str, str], list[Box]] = {}
+    by_count: dict[tuple[str, str], list[list[IntArray]]] = {}
+    through_synapse = {t.value for t in group.terms if t.kind == "synapse"}
+    for term in group.terms:
+        tbox, tcount = propagate_counted(graph, term.path, box, parts)
+        if term.kind == "synapse":
+            synapses, stored = _synapse_terms(graph, term, tbox, sharing, parts)
+            syn.append(synapses)
+            mem.append(stored)
+            continue
+        by_source.setdefault(source_key(term), []).append(tbox)
+        by_count.setdefault(source_key(term), []).append(tcount)
+        if not any(s.node in through_synapse for s in term.path):
+            taps = float(_path_taps(graph, term.path))
+            syn.append((taps, neuron_f))
+            mem.append((taps, neuron_f))
+    return syn, mem, by_source, by_count
+
+
 def group_resources(
     graph: Graph,
     group: NeuronGroup,
@@ -246,28 +290,7 @@ def group_resources(
     if box is None:
         box = grid_box(group.view, tile)
     neuron_f: Factors = (lengths(box[0]), lengths(box[1]), lengths(box[2]), lengths(box[3]))
-    syn: list[tuple[float, Factors]] = []
-    mem: list[tuple[float, Factors]] = []
-    by_source: dict[tuple[str, str], list[Box]] = {}
-    by_count: dict[tuple[str, str], list[list[IntArray]]] = {}
-    through_synapse = {t.value for t in group.terms if t.kind == "synapse"}
-    for term in group.terms:
-        tbox, tcount = propagate_counted(graph, term.path, box, parts)
-        if term.kind == "synapse":
-            op = graph.node(term.value).op
-            scale, f = _conv_factors(graph, term, tbox, False, parts)
-            syn.append((scale, f))
-            if sharing and isinstance(op, Conv2d):
-                mem.append(_conv_factors(graph, term, tbox, True, parts))
-            else:
-                mem.append((scale, f))
-            continue
-        by_source.setdefault(source_key(term), []).append(tbox)
-        by_count.setdefault(source_key(term), []).append(tcount)
-        if not any(s.node in through_synapse for s in term.path):
-            taps = float(_path_taps(graph, term.path))
-            syn.append((taps, neuron_f))
-            mem.append((taps, neuron_f))
+    syn, mem, by_source, by_count = _dendrite_terms(graph, group, box, sharing, parts, neuron_f)
     hulls = {key: hull(boxes) for key, boxes in by_source.items()}
     counts = {key: hull_counts(by_source[key], by_count[key]) for key in by_source}
     fanin = [(1.0, tuple(c)) for c in counts.values()]

@@ -9,8 +9,10 @@ synthetic labels) and float32 ``np.round`` from the lower edge (the official nuS
 rasteriser). The model's cost terms truncate on their own float32 ``dx`` / ``bx`` buffers
 (checkpoint state, see `sad_deploy.sad.cost.GridTerm`), which equal this grid's values.
 
-The module also holds the planner's ego-box footprint: polygons are rasterised with
-skimage.draw.polygon's even-odd rule (re-implemented here).
+The module also holds the ego box and its footprint on the grid (used by the planner's cost and
+the planning metric), and the one even-odd scanline rule every polygon rasteriser builds on:
+`polygon_cells` (skimage.draw.polygon's rule, re-implemented) and the nuScenes labels'
+``cv2.fillPoly`` (`sad_deploy.data.nuscenes_raster.fill_polygon`).
 """
 
 from __future__ import annotations
@@ -25,12 +27,19 @@ from sad_deploy.errors import ConfigError
 from sad_deploy.sad.config import Bound
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True, kw_only=True)
 class EgoBox:
-    """Ego footprint in metres: length along the forward axis, width across it."""
+    """Ego footprint in metres: length along the forward axis, width across it, and how far the
+    box's centre sits ahead of the trajectory point (the official 0.5 m).
+
+    Keyword-only: sources name the two sides in either order (the official config's EGO.WIDTH
+    then EGO.HEIGHT, the planner's ego_length then ego_width), and a swapped pair would still
+    build a valid, wrong box.
+    """
 
     length: float = 4.084
     width: float = 1.85
+    rear_offset: float = 0.5
 
 
 def _cell_count(name: str, bound: Bound) -> int:
@@ -128,48 +137,62 @@ class BevGrid:
         return idx.astype(np.int32)[:, ::-1].copy()
 
 
+def even_odd_crossings(
+    r: np.ndarray, c: np.ndarray, r_to: np.ndarray, c_to: np.ndarray, rows: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Where the scanlines at ``rows`` cross the edges (r, c) -> (r_to, c_to), each (E,).
+
+    Returns ``hits`` (E, R): the edge spans the row half-open, min(r) <= row < max(r), so a
+    vertex shared by two edges counts once and a horizontal edge never; and the crossing
+    columns (E, R), c + (row - r) (c_to - c) / (r_to - r), meaningful only where hit. The
+    even-odd rule counts hits on one side of a point. Each crossing is computed from its edge's
+    first end, so a caller that matches a reference bit for bit passes the edges that way round.
+    """
+    r, c, r_to, c_to = (np.asarray(v)[:, None] for v in (r, c, r_to, c_to))
+    y = np.asarray(rows)[None, :]
+    hits = ((r <= y) & (y < r_to)) | ((r_to <= y) & (y < r))
+    rise = np.where(r_to != r, r_to - r, 1.0)  # a horizontal edge is never hit: no 0 / 0
+    return hits, (c_to - c) * (y - r) / rise + c
+
+
 def polygon_cells(r: np.ndarray, c: np.ndarray) -> np.ndarray:
     """Integer cells (row, col) inside the polygon with vertices (r, c), in row-major order.
 
-    skimage.draw.polygon's even-odd rule in float64: cell (y, x) flips at edge (i, j) when
-    r_i <= y < r_j (or r_j <= y < r_i) and x < (c_j - c_i) (y - r_i) / (r_j - r_i) + c_i.
+    skimage.draw.polygon's even-odd rule in float64: cell (y, x) flips at edge (i, i - 1) when
+    the edge spans row y half-open and x < its crossing (computed from vertex i).
     The order matters: the headway cost sums float occupancies over the cells in this order.
     """
     r0, r1 = int(max(0, r.min())), math.ceil(r.max())
     c0, c1 = int(max(0, c.min())), math.ceil(c.max())
-    yy, xx = np.meshgrid(
-        np.arange(r0, r1 + 1, dtype=np.float64),
-        np.arange(c0, c1 + 1, dtype=np.float64),
-        indexing="ij",
-    )
-    inside = np.zeros(yy.shape, dtype=bool)
-    j = len(r) - 1
-    for i in range(len(r)):
-        straddles = ((r[i] <= yy) & (yy < r[j])) | ((r[j] <= yy) & (yy < r[i]))
-        if r[j] != r[i]:  # a horizontal edge never straddles
-            crossing = (c[j] - c[i]) * (yy - r[i]) / (r[j] - r[i]) + c[i]
-            inside ^= straddles & (xx < crossing)
-        j = i
-    rows, cols = np.nonzero(inside)
-    return np.stack([rows + r0, cols + c0], axis=-1).astype(np.int64)
+    rows = np.arange(r0, r1 + 1, dtype=np.float64)
+    cols = np.arange(c0, c1 + 1, dtype=np.float64)
+    hits, crossing = even_odd_crossings(r, c, np.roll(r, 1), np.roll(c, 1), rows)
+    left_of = hits[:, :, None] & (cols[None, None, :] < crossing[:, :, None])
+    inside = np.logical_xor.reduce(left_of, axis=0)
+    cells_r, cells_c = np.nonzero(inside)
+    return np.stack([cells_r + r0, cells_c + c0], axis=-1).astype(np.int64)
 
 
-def box_cells(grid: BevGrid, length: float, width: float, margin: float) -> np.ndarray:
+def box_cells(
+    grid: BevGrid, ego: EgoBox, margin: float = 0.0, precision: type[np.floating] = np.float32
+) -> np.ndarray:
     """Cell offsets (P, 2) of the ego box grown by ``margin`` metres (official get_origin_points).
 
-    The box spans [-L/2 + 0.5 - m, L/2 + 0.5 + m] forward and +-(W/2 + m) sideways; corners are
-    mapped to cells with the float32 bx / dx, as the official code does with its buffers.
+    The box spans [-L/2 + rear_offset - m, L/2 + rear_offset + m] forward and +-(W/2 + m)
+    sideways; corners go to cells with bx / dx in ``precision``: float32 as the planner's cost
+    buffers, float64 as the planning metric's Python floats.
     """
-    half_l, half_w = length / 2.0, width / 2.0
+    half_l, half_w = ego.length / 2.0, ego.width / 2.0
+    back, front = -half_l + ego.rear_offset - margin, half_l + ego.rear_offset + margin
     corners = np.array(
         [
-            [-half_l + 0.5 - margin, half_w + margin],
-            [half_l + 0.5 + margin, half_w + margin],
-            [half_l + 0.5 + margin, -half_w - margin],
-            [-half_l + 0.5 - margin, -half_w - margin],
+            [back, half_w + margin],
+            [front, half_w + margin],
+            [front, -half_w - margin],
+            [back, -half_w - margin],
         ]
     )
-    bx = np.array(grid.first_centre, dtype=np.float32)
-    dx = np.array(grid.step, dtype=np.float32)
+    bx = np.array(grid.first_centre, dtype=precision)
+    dx = np.array(grid.step, dtype=precision)
     cells = (corners - bx) / dx
     return polygon_cells(r=cells[:, 0], c=cells[:, 1])

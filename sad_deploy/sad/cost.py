@@ -113,7 +113,7 @@ class BoxTerm(GridTerm):
     def __init__(self, grid: BevGrid, ego: EgoBox, margins: tuple[float, ...] = (0.0,)) -> None:
         super().__init__(grid)
         for k, margin in enumerate(margins):
-            cells = box_cells(grid, ego.length, ego.width, margin)
+            cells = box_cells(grid, ego, margin)
             self.register_buffer(f"box{k}", torch.from_numpy(cells), persistent=False)
 
     def box_sum(

@@ -113,7 +113,7 @@ class Planning(nn.Module):
                 f"{len(commands)} commands {commands}"
             )
         grid = BevGrid(x_bound, y_bound)
-        self.cost_function = CostFunction(grid, EgoBox(ego_length, ego_width), weights)
+        self.cost_function = CostFunction(grid, EgoBox(length=ego_length, width=ego_width), weights)
         self.sample_num = sample_num
         self.commands = commands
         self.num = sample_num // len(commands)

@@ -102,7 +102,7 @@ class Evaluator:
         self.seg_present = {key: IntersectionOverUnion(2) for key in SEG_KEYS}
         self.hdmap = [IntersectionOverUnion(2) for _ in HDMAP_NAMES]
         grid = BevGrid(bev_bound(cfg.lift.x_bound), bev_bound(cfg.lift.y_bound))
-        ego = EgoBox(cfg.planning.ego_width, cfg.planning.ego_length)
+        ego = EgoBox(length=cfg.planning.ego_length, width=cfg.planning.ego_width)
         self.plan = PlanningMetric(model.n_future, grid, ego)
         self.baselines = {
             name: (fn, PlanningMetric(model.n_future, grid, ego)) for name, fn in BASELINES.items()

@@ -4,8 +4,8 @@ The implementations live in ``metrics_seg`` (IoU, PQ/SQ/RQ) and ``metrics_planni
 obj_col, obj_box_col); this module is the one import point.
 """
 
+from sad_deploy.sad.bev_grid import EgoBox
 from sad_deploy.train.metrics_planning import (
-    EgoBox,
     PlanningMetric,
     PlanningScores,
     box_collisions,

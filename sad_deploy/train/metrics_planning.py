@@ -25,57 +25,22 @@ of samples; a horizon of k seconds is the mean over its first 2k steps, as ``eva
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 
 from sad_deploy.errors import DataError
-from sad_deploy.sad.bev_grid import BevGrid
-
-
-@dataclass(frozen=True, slots=True)
-class EgoBox:
-    """The ego footprint: width (lateral), length (forward), centre shift ahead of the point."""
-
-    width: float = 1.85
-    length: float = 4.084
-    rear_offset: float = 0.5
-
-
-def _inside_polygon(
-    px: torch.Tensor, py: torch.Tensor, vx: torch.Tensor, vy: torch.Tensor
-) -> torch.Tensor:
-    """Even-odd ray test of points (px, py) against a closed polygon (vx, vy), half-open in y."""
-    inside = torch.zeros(px.shape, dtype=torch.bool)
-    n = vx.numel()
-    for i in range(n):
-        j = i - 1 if i > 0 else n - 1
-        straddles = ((vy[i] <= py) & (py < vy[j])) | ((vy[j] <= py) & (py < vy[i]))
-        dy = vy[j] - vy[i]
-        safe_dy = dy if float(dy) != 0.0 else torch.ones_like(dy)
-        crossing_x = (vx[j] - vx[i]) * (py - vy[i]) / safe_dy + vx[i]
-        inside ^= straddles & (px < crossing_x)
-    return inside
+from sad_deploy.sad.bev_grid import BevGrid, EgoBox, box_cells
 
 
 def ego_footprint_cells(grid: BevGrid, ego: EgoBox) -> torch.Tensor:
-    """Integer (row, col) cells of the ego box at the origin, shape (K, 2), row-major order."""
-    half_l, half_w = ego.length / 2.0, ego.width / 2.0
-    fwd = torch.tensor([-half_l, half_l, half_l, -half_l], dtype=torch.float64) + ego.rear_offset
-    lat = torch.tensor([half_w, half_w, -half_w, -half_w], dtype=torch.float64)
-    (bx0, bx1), (dx0, dx1) = grid.first_centre, grid.step
-    rows_v, cols_v = (fwd - bx0) / dx0, (lat - bx1) / dx1
-    r_lo, r_hi = int(max(0.0, float(rows_v.min()))), math.ceil(float(rows_v.max()))
-    c_lo, c_hi = int(max(0.0, float(cols_v.min()))), math.ceil(float(cols_v.max()))
-    rr, cc = torch.meshgrid(
-        torch.arange(r_lo, r_hi + 1, dtype=torch.float64),
-        torch.arange(c_lo, c_hi + 1, dtype=torch.float64),
-        indexing="ij",
-    )
-    inside = _inside_polygon(cc.flatten(), rr.flatten(), cols_v, rows_v)
-    return torch.stack([rr.flatten()[inside], cc.flatten()[inside]], dim=1).long()
+    """Integer (row, col) cells of the ego box at the origin, shape (K, 2), row-major order.
+
+    The corners go to cells with float64 bx / dx, as the official metric's Python floats.
+    """
+    return torch.from_numpy(box_cells(grid, ego, precision=np.float64))
 
 
 def box_collisions(
