@@ -11,6 +11,10 @@ Profile accounting (`estimate`), in pJ per event, reported in mJ:
     host     = (host_flops + MACs on host) * mac
     static   = P_static [mW] * units (chips or cores used) * latency [s]
 
+Packets and hops include the partial sums that the parts of a layer split by input channel
+send to its soma (``executor.parts``); ``partial_sum_packets`` names that subset and is not
+charged again.
+
 A profile value is needed only when its count is non-zero; a needed null raises `ProfileError`
 (or is taken from an explicit `fallback` profile and flagged), never read as 0. With
 ``unknown="exclude"`` the charge is left out instead and named in `excluded`, so the total is a

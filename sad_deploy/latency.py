@@ -10,6 +10,9 @@ For each global time step s, with per-core counts c = counts[core][s]:
                  + hops_ns * hop_north_south + chip_crossings * hop_chip
     t_step     = max_c compute(c) + max_c network(c) + sync
 
+Packets and hops include the partial sums of layers split by input channel (``executor.parts``);
+``partial_sum_packets`` is a subset of ``packets`` and adds no time of its own.
+
 Network is a drain model: the packets a core sends leave one after another, each taking its full
 route time (no pipelining, no contention between sources), and the slowest source core bounds
 the step. Per-core sums cannot give the longest single packet, so this is an upper bound.

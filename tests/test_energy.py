@@ -171,3 +171,14 @@ def test_literature_constants_must_agree_with_a_given_profile() -> None:
     no_ac = _with_energy(load_profile("loihi2"), ac_pj=None)
     with pytest.raises(ProfileError, match=r"energy\.ac_pj is unknown"):
         energy.ann_counterpart(1.0, profile=no_ac)
+
+
+def test_partial_sum_packets_are_charged_once_as_the_packets_they_are() -> None:
+    # Partial sums of an input-channel split are packets (and hops) like spikes;
+    # partial_sum_packets only names that subset, so it adds no charge of its own.
+    p = load_profile("loihi1")
+    spikes = OpCounts(packets=4, packets_in=4, hops_ew=2)
+    psums = OpCounts(packets=3, packets_in=3, hops_ew=1, hops_ns=2, partial_sum_packets=3)
+    r = energy.estimate(spikes + psums, p)
+    assert r.breakdown_mj["routing"] == pytest.approx((3 * 3.0 + 2 * 4.0) * PJ)
+    assert energy.estimate(OpCounts(partial_sum_packets=3), p).total_mj == 0.0

@@ -8,6 +8,7 @@ import torch.nn.functional as F
 
 from sad_deploy.ir import (
     LIF,
+    Add,
     BatchNorm,
     Conv2d,
     Graph,
@@ -75,3 +76,23 @@ def independent_events(graph: Graph, values: dict[str, torch.Tensor]) -> dict[st
             y = F.linear(nz, mask)
         out[node.name] = int(y.sum().item())
     return out
+
+
+def split_conv_graph(cin: int = 16, size: int = 6, steps: int = 3, seed: int = 0) -> Graph:
+    """x -> LIF -> 3x3 conv cin->4 + (x -> LIF -> 1x1 conv) + real host residual -> LIF.
+
+    Shaped like ``test_partition_split.wide_conv_graph`` (fan-in cin * 9 + cin + 1 per
+    neuron, so a small-fan-in core needs an input-channel split), with dyadic weights (some
+    zero) and a real input that makes the LIFs fire.
+    """
+    rng = np.random.default_rng(seed)
+    b = GraphBuilder()
+    x = b.input("x", TensorMeta((1, cin, size, size), "float32", "real", steps))
+    r = b.input("r", TensorMeta((1, 4, size, size), "float32", "real", steps))
+    b.param("w", dyadic(rng, 4, cin, 3, 3, scale=16))
+    b.param("w1", dyadic(rng, 4, cin, 1, 1, scale=16))
+    h = b.add("conv", Conv2d(weight="w", padding=(1, 1)), [b.add("lif0", LIF(), [x])])
+    side = b.add("cut", Conv2d(weight="w1"), [b.add("lif_side", LIF(), [x])])
+    h = b.add("add_real", Add(), [b.add("add", Add(), [h, side]), r])
+    b.output("out", b.add("lif1", LIF(), [h]))
+    return b.build()

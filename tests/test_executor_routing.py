@@ -7,13 +7,15 @@ import pytest
 import torch
 
 from sad_deploy import latency
-from sad_deploy.counts import HOST
+from sad_deploy.counts import HOST, ZERO
 from sad_deploy.executor import run
 from sad_deploy.hwprofile import HardwareProfile, load_profile
 from sad_deploy.ir import Graph
-from sad_deploy.partition import Placement, partition
+from sad_deploy.ir.ops_synapse import SynapseOp
+from sad_deploy.partition import Placement, SliceTable, partition
 from sad_deploy.partition.check import _SliceWalk, _tile_elements
-from tests.test_executor_helpers import two_layer_graph
+from tests.test_executor_helpers import split_conv_graph, two_layer_graph
+from tests.test_partition_split import small_fanin
 
 SIZE = 32
 
@@ -28,19 +30,26 @@ def x() -> torch.Tensor:
     return torch.randn(3, 1, 2, SIZE, SIZE, generator=torch.Generator().manual_seed(0)) * 2
 
 
+def _slices(placement: Placement) -> list[tuple[SliceTable, int, int]]:
+    """(table, tile, input-channel part) of every slice."""
+    return [(t, flat, part) for t in placement.slices for flat in range(len(t.cores))
+            for part in range(t.parts)]  # fmt: skip
+
+
 def _pairs(graph: Graph, placement: Placement) -> dict[str, np.ndarray]:
     """Source group -> unique (source element, destination core) rows, walked element-wise."""
     rows: dict[str, list[np.ndarray]] = {}
     placed = {t.group: t for t in placement.slices}
-    for table in placement.slices:
+    for table, flat, part in _slices(placement):
         node = graph.node(table.group)
-        for flat, core in enumerate(table.cores.tolist()):
-            walk = _SliceWalk(graph, placement, table.group, 8, False)
-            walk.value(node.inputs[0], _tile_elements(table, flat, node.meta.shape), False)
-            for src, parts in walk.sources.items():
-                if src in placed:
-                    elems = np.unique(np.concatenate(parts))
-                    rows.setdefault(src, []).append(np.stack([elems, np.full_like(elems, core)], 1))
+        ranges = {op: (b[part], b[part + 1]) for op, b in table.splits}
+        walk = _SliceWalk(graph, placement, table.group, 8, False, (part, ranges))
+        walk.value(node.inputs[0], _tile_elements(table, flat, node.meta.shape), False)
+        core = table.part_core(flat, part)
+        for src, parts in walk.sources.items():
+            if src in placed:
+                elems = np.unique(np.concatenate(parts))
+                rows.setdefault(src, []).append(np.stack([elems, np.full_like(elems, core)], 1))
     return {k: np.unique(np.concatenate(v), axis=0) for k, v in rows.items()}
 
 
@@ -87,6 +96,24 @@ def test_packets_and_hops_equal_an_element_wise_walk(
     assert total.intra_tile_packets == want["intra"]
     assert total.hops_ew + total.hops_ns == want["hops"]
     assert total.packets == total.packets_in
+
+
+def test_split_layers_receive_spikes_on_the_part_of_their_channel() -> None:
+    graph = split_conv_graph()
+    profile = small_fanin("loihi2-kapoho-point")
+    placement = partition(graph, profile)
+    assert placement.table("lif1").parts > 1
+    gen = torch.Generator().manual_seed(1)
+    inputs = {i.name: torch.randn((3, *i.meta.shape), generator=gen) * 2 for i in graph.inputs}
+    result = run(graph, inputs, placement, record="all", profile=profile)
+    spikes = {k[1:]: v for k, v in result.outputs.items() if k.startswith("%")}
+    want = _expected(graph, placement, profile, spikes)
+    sent = sum((c for n, c in result.per_node.items()
+                if not isinstance(graph.node(n).op, SynapseOp)), ZERO)  # fmt: skip
+    assert sent.packets == want["packets"] > 0 and sent.partial_sum_packets == 0
+    assert sent.intra_tile_packets == want["intra"]
+    assert sent.hops_ew + sent.hops_ns == want["hops"]
+    assert result.total.packets == result.total.packets_in
 
 
 def test_backends_agree_per_cell_with_a_placement(graph: Graph, x: torch.Tensor) -> None:

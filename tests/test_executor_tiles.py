@@ -19,7 +19,8 @@ from sad_deploy.hwprofile import load_profile
 from sad_deploy.ir import LIF, Add, Conv2d, Graph, GraphBuilder, TensorMeta
 from sad_deploy.partition import Placement, SliceTable, find_groups, partition
 from sad_deploy.partition.intervals import view4
-from tests.test_executor_helpers import two_layer_graph
+from tests.test_executor_helpers import split_conv_graph, two_layer_graph
+from tests.test_partition_split import small_fanin
 
 SIZE = 16
 PROFILES = ("spinnaker2", "truenorth", "loihi2")
@@ -59,6 +60,8 @@ def _cases() -> list[tuple[str, Graph, Placement]]:
     out.append(("two-paths", paths, partition(paths, load_profile("spinnaker2"))))
     shared = _shared_cores(partition(two, load_profile("truenorth")), "lif3")
     out.append(("shared-cores", two, shared))
+    split = split_conv_graph()
+    out.append(("input-channel-split", split, partition(split, small_fanin("loihi2-kapoho-point"))))
     return out
 
 
@@ -150,10 +153,15 @@ def _ref_routing(
         for term in g.terms:
             if term.kind != "core" or term.value != src:
                 continue
-            for flat, core in enumerate(table.cores.tolist()):
-                masks = tile_masks(table, flat, graph.meta(g.name).shape)
-                idx = flat_product(walk_masks(graph, term.path, masks))
-                pairs.append(np.stack([idx, np.full_like(idx, core)], axis=1))
+            for k in range(table.parts):  # a split group: part k holds its channel range
+                keep = {op: (b[k], b[k + 1]) for op, b in table.splits}
+                if k and not any(s.node in keep for s in term.path):
+                    continue  # direct terms reach the soma part only
+                for flat in range(len(table.cores)):
+                    masks = tile_masks(table, flat, graph.meta(g.name).shape)
+                    idx = flat_product(walk_masks(graph, term.path, masks, keep))
+                    core = table.part_core(flat, k)
+                    pairs.append(np.stack([idx, np.full_like(idx, core)], axis=1))
     if not pairs:
         return {}
     neuron, dest = np.unique(np.concatenate(pairs), axis=0).T

@@ -191,3 +191,12 @@ def test_count_table_feeds_latency() -> None:
     )
     assert len(r.steps) == 3 and r.critical_core_per_step == (0, None, 1)
     assert r.host_ops == 3
+
+
+def test_partial_sum_packets_take_the_network_time_of_their_hops() -> None:
+    # A part core sends 2 partial sums 1 E-W hop each to its soma core (loihi1: 4.1 ns a hop).
+    sent = OpCounts(packets=2, partial_sum_packets=2, hops_ew=2)
+    (step,) = latency.estimate(
+        {0: [sent], 1: [OpCounts(packets_in=2)]}, load_profile("loihi1")
+    ).steps
+    assert step.network_ns == pytest.approx(2 * 4.1)

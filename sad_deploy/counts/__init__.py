@@ -6,9 +6,11 @@ hardware profile. Every field is a non-negative int; its exact meaning is part o
 
 - `ac`: synaptic events delivered by synapse ops whose input is a spike tensor: for each spike,
   one per synapse it actually reaches (exact at padded borders and strides). Attributed to the
-  core that holds the reached synapses (the destination core).
+  core that holds the reached synapses (the destination core; in a layer split by input
+  channel, the core of the part holding the spike's channel).
 - `mac_dense`: dense connections of synapse ops whose input is real-valued: every (input,
-  weight) product of the op, zero inputs included (the FLOP count of an ANN layer).
+  weight) product of the op, zero inputs included (the FLOP count of an ANN layer). Per core,
+  the connections the core holds (in a layer split by input channel, each part's channels).
 - `mac_effective`: those of `mac_dense` whose input is non-zero (NeuroBench's effective MACs);
   always `<= mac_dense`. A graded-spike chip sends only these as events.
 - `neuron_updates_active`: neuron updates in a step where the neuron received input or spiked.
@@ -26,6 +28,11 @@ hardware profile. Every field is a non-negative int; its exact meaning is part o
   dimension-order routed (`HardwareProfile.tile_hops`), on every chip the packet crosses.
   Source core.
 - `chip_crossings`: chip-to-chip link crossings summed over packets (`chip_hops`). Source core.
+- `partial_sum_packets`: the subset of `packets` that carry partial sums of a layer split by
+  input channel: one per (neuron, part > 0, step) whose part delivered at least one synaptic
+  event to the neuron, sent from the part's core to the soma's (none where they share a core).
+  Their `packets_in`, tile hops and chip crossings are in those fields, so energy and latency
+  charge them at the profile's per-packet and per-hop costs. Part core, under the synapse op.
 - `host_flops`: MAC-equivalent work of host ops (lift-splat, softmax, trajectory cost), one
   per multiply-accumulate or other arithmetic operation.
 - `host_bytes_in`, `host_bytes_out`: bytes crossing the host/core boundary into the cores

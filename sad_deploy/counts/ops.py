@@ -35,6 +35,7 @@ class OpCounts:
     hops_ew: int = 0
     hops_ns: int = 0
     chip_crossings: int = 0
+    partial_sum_packets: int = 0
     host_flops: int = 0
     host_bytes_in: int = 0
     host_bytes_out: int = 0

@@ -7,7 +7,8 @@ state=None) -> RunResult`` with ``.outputs`` (the interpreter's keys and layout)
 membranes). Modules: ``run`` (driver), ``nodes`` (handlers by op type), ``counting``
 (definitions of every count), ``event`` (event-driven synapse kernels), ``state`` (explicit
 LIF state), ``schedule`` (global time steps), ``sites``, ``placed``, ``routing``, ``tiles`` and
-``split`` (placement: per-core sums, packets and hops, vectorised over tile grids and steps).
+``split`` (placement: per-core sums, packets and hops, vectorised over tile grids and steps),
+``parts`` (layers split by input channel: events per part core, partial sums to the soma).
 """
 
 from sad_deploy.executor.nodes import BACKENDS, Backend

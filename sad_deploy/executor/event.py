@@ -37,7 +37,13 @@ class EventResult:
     events: list[int]
     """Synaptic events of each step: (spike, reached synapse with a non-zero weight) pairs."""
     per_output: torch.Tensor | None
-    """Events reaching each output element (float64, output shape), when asked for."""
+    """Events reaching each output element (float64, output shape), when asked for; with
+    input-channel parts, (T, parts, ...): the events of each part's channels."""
+
+
+Parts = tuple[torch.Tensor, int] | None
+"""The input-channel part of every input channel (a linear's features) and the number of
+parts, for per-part event counts; None: unsplit."""
 
 
 def _tap_rows(
@@ -71,11 +77,13 @@ def conv2d_events(
     x: torch.Tensor,
     want_per_output: bool = False,
     steps: int = 1,
+    parts: Parts = None,
 ) -> EventResult:
     """A conv on spikes x (steps * N, C, H, W), every step at once: weight slices per event.
 
     Events of all steps are scattered together (the steps are independent images of one
-    batch); the events each spike delivers are summed per step from its own taps.
+    batch); the events each spike delivers are summed per step from its own taps. With
+    ``parts`` the per-output events are kept per input-channel part (``EventResult``).
     """
     n_b, _, h_in, w_in = x.shape
     o_ch, c_g, kh, kw = weight.shape
@@ -89,8 +97,13 @@ def conv2d_events(
     # One spare row takes the events a tap does not deliver (outside the output or between
     # strides), so every tap scatters the whole event list without compaction.
     acc = torch.zeros(rows_out + 1, o_ch // groups, dtype=x.dtype)
-    per = torch.zeros_like(acc, dtype=torch.float64) if want_per_output else None
+    n_parts = 1 if parts is None else parts[1]
+    per = None
+    if want_per_output:  # (row, out channel in the group), or (row, part, ...) when split
+        per = torch.zeros(rows_out + 1, *((n_parts,) if parts is not None else ()), o_ch // groups,
+                          dtype=torch.float64)  # fmt: skip
     n, c, h, w = x.nonzero().unbind(1)
+    part = () if parts is None else (parts[0].index_select(0, c),)
     base = n * (ho * wo * groups) + torch.div(c, c_g, rounding_mode="floor")
     rh = _tap_rows(h_in, ho, kh, op.padding[0], op.stride[0], op.dilation[0], wo * groups)
     rw = _tap_rows(w_in, wo, kw, op.padding[1], op.stride[1], op.dilation[1], groups)
@@ -105,13 +118,16 @@ def conv2d_events(
             acc.index_put_((rows,), wt[u, v].index_select(0, c), accumulate=True)
             reached += nnz[u, v].index_select(0, c) * ok
             if per is not None and mask is not None:
-                per.index_put_((rows,), mask[u, v].index_select(0, c), accumulate=True)
+                per.index_put_((rows, *part), mask[u, v].index_select(0, c), accumulate=True)
     out = acc[:rows_out].reshape(n_b, ho, wo, o_ch).permute(0, 3, 1, 2)
     if bias is not None:
         out = out + bias.reshape(1, o_ch, 1, 1)
     per_out = None
-    if per is not None:
+    if per is not None and parts is None:
         per_out = per[:rows_out].reshape(n_b, ho, wo, o_ch).permute(0, 3, 1, 2)
+    elif per is not None:  # rows (n, h, w, group) x (part, out channel in the group)
+        per_out = per[:rows_out].reshape(n_b, ho, wo, groups, n_parts, o_ch // groups)
+        per_out = per_out.permute(0, 4, 3, 5, 1, 2).reshape(n_b, n_parts, o_ch, ho, wo)
     step = torch.div(n, n_b // steps, rounding_mode="floor")
     events = torch.zeros(steps, dtype=torch.int64).index_add_(0, step, reached)
     return EventResult(out.contiguous(), events.tolist(), per_out)
@@ -123,6 +139,7 @@ def linear_events(
     x: torch.Tensor,
     want_per_output: bool = False,
     steps: int = 1,
+    parts: Parts = None,
 ) -> EventResult:
     """A linear layer on spikes x (steps, ..., F): scatter weight column f per event."""
     lead, f_in = x.shape[:-1], x.shape[-1]
@@ -137,11 +154,21 @@ def linear_events(
     events = torch.zeros(steps, dtype=torch.int64).index_add_(0, step, nnz.index_select(0, f))
     per = None
     if want_per_output:
-        per = torch.zeros(flat.shape[0], o_f, dtype=torch.float64)
-        per.index_put_((rows,), (wt.index_select(0, f) != 0).to(torch.float64), accumulate=True)
-        per = per.reshape(*lead, o_f)
+        hits = (wt.index_select(0, f) != 0).to(torch.float64)
+        if parts is None:
+            per = torch.zeros(flat.shape[0], o_f, dtype=torch.float64)
+            per = per.index_put_((rows,), hits, accumulate=True).reshape(*lead, o_f)
+        else:
+            per = torch.zeros(flat.shape[0], parts[1], o_f, dtype=torch.float64)
+            per.index_put_((rows, parts[0].index_select(0, f)), hits, accumulate=True)
+            per = _parts_second(per, lead)
     out = acc if bias is None else acc + bias
     return EventResult(out.reshape(*lead, o_f), events.tolist(), per)
+
+
+def _parts_second(per: torch.Tensor, lead: tuple[int, ...]) -> torch.Tensor:
+    """(rows, parts, O) per-output events as (T, parts, ...) with lead = (T, ...)."""
+    return torch.movedim(per.reshape(*lead, per.shape[1], per.shape[2]), -2, 1)
 
 
 _POOL: list[ThreadPoolExecutor] = []
@@ -154,10 +181,13 @@ def _pool() -> ThreadPoolExecutor:
 
 
 def _conv_steps(
-    op: Conv2d, weight: torch.Tensor, bias: torch.Tensor | None, x: torch.Tensor, per: bool
-) -> EventResult:
-    res = conv2d_events(op, weight, bias, x.flatten(0, 1), per, x.shape[0])
+    op: Conv2d, weight: torch.Tensor, bias: torch.Tensor | None, x: torch.Tensor, per: bool,
+    parts: Parts,
+) -> EventResult:  # fmt: skip
+    res = conv2d_events(op, weight, bias, x.flatten(0, 1), per, x.shape[0], parts)
     per_out = None if res.per_output is None else res.per_output.unflatten(0, x.shape[:2])
+    if per_out is not None and parts is not None:
+        per_out = per_out.movedim(2, 1)  # (T, N, parts, ...) -> (T, parts, N, ...)
     return EventResult(res.out.unflatten(0, x.shape[:2]), res.events, per_out)
 
 
@@ -167,6 +197,7 @@ def synapse_events(
     bias: torch.Tensor | None,
     x: torch.Tensor,
     want_per_output: bool = False,
+    parts: Parts = None,
 ) -> EventResult:
     """Every step of an event-driven synapse op on held spikes x (T, ...), out (T, ...).
 
@@ -174,22 +205,26 @@ def synapse_events(
     (disjoint outputs; the events of each step are still processed together).
     """
     if isinstance(op, Linear):
-        return linear_events(weight, bias, x, want_per_output, x.shape[0])
+        return linear_events(weight, bias, x, want_per_output, x.shape[0], parts)
     workers = min(torch.get_num_threads(), x.shape[0])
     if workers < 2:
-        return _conv_steps(op, weight, bias, x, want_per_output)
+        return _conv_steps(op, weight, bias, x, want_per_output, parts)
     # Each worker runs its scatter single-threaded: torch's own intra-op threads on top of
     # the workers would oversubscribe the cores (measured slower than one thread alone).
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     try:
-        parts = list(_pool().map(lambda p: _conv_steps(op, weight, bias, p, want_per_output),
-                                 torch.tensor_split(x, workers)))  # fmt: skip
+        chunks = list(
+            _pool().map(
+                lambda p: _conv_steps(op, weight, bias, p, want_per_output, parts),
+                torch.tensor_split(x, workers),
+            )
+        )
     finally:
         torch.set_num_threads(threads)
-    per = [p.per_output for p in parts]
+    per = [p.per_output for p in chunks]
     return EventResult(
-        torch.cat([p.out for p in parts]),
-        [e for p in parts for e in p.events],
+        torch.cat([p.out for p in chunks]),
+        [e for p in chunks for e in p.events],
         None if per[0] is None else torch.cat([q for q in per if q is not None]),
     )

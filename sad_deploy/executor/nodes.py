@@ -27,6 +27,7 @@ from sad_deploy.executor.counting import (
     synapse_table,
 )
 from sad_deploy.executor.event import synapse_events
+from sad_deploy.executor.parts import PartCounter, Pending
 from sad_deploy.executor.sites import Sites
 from sad_deploy.executor.split import ConvTileEvents, Splitter
 from sad_deploy.executor.state import (
@@ -76,6 +77,8 @@ class Context:
     membranes: dict[NeuronKey, torch.Tensor] = field(default_factory=dict)
     tables: dict[str, SynapseTable] = field(default_factory=dict)
     conv_tiles: dict[str, ConvTileEvents] = field(default_factory=dict)
+    pending: Pending = field(default_factory=dict)
+    """Partial sums of split groups whose last split op has not run yet (``parts``)."""
 
     overwritable: set[str] = field(default_factory=set)
     """Values a single reader may overwrite: temporaries (not inputs, outputs or recorded)
@@ -132,10 +135,15 @@ def event_synapse(
     op = node.op
     assert isinstance(op, Conv2d | Linear)
     split, core = ctx.sites.splitter(node.name), ctx.sites.core(node.name)
-    res = synapse_events(op, weight, bias, x, want_per_output=split is not None)
+    parts = ctx.sites.parts(node.name)
+    res = synapse_events(op, weight, bias, x, want_per_output=split is not None,
+                         parts=None if parts is None else parts.event_parts)  # fmt: skip
     if split is None:
         for t, events in enumerate(res.events):
             ctx.add(node, core, t, OpCounts(ac=events))
+    elif parts is not None:
+        assert res.per_output is not None
+        parts.event_counts(ctx.acc, ctx.pending, ctx.starts[node.name], res.per_output, True)
     else:
         assert res.per_output is not None
         ac = split.sums(res.per_output, max_value=_fan_in(ctx, node))
@@ -176,6 +184,10 @@ def dense_synapse_counts(ctx: Context, node: Node, x: torch.Tensor, spike: bool)
             ctx.add(node, core, t, counts)
         return
     steps, start = x.shape[0], ctx.starts[node.name]
+    parts = ctx.sites.parts(node.name)
+    if parts is not None:
+        _dense_parts(ctx, node, x, spike, parts)
+        return
     ev = _split_events(ctx, node, x, split)
     if spike:
         split.add(ctx.acc, node.name, start, steps, ac=ev)
@@ -183,6 +195,19 @@ def dense_synapse_counts(ctx: Context, node: Node, x: torch.Tensor, spike: bool)
         fan_in = _fan_in(ctx, node)
         dense = np.broadcast_to(split.sizes * fan_in, ev.shape)
         split.add(ctx.acc, node.name, start, steps, mac_dense=dense, mac_effective=ev)
+
+
+def _dense_parts(ctx: Context, node: Node, x: torch.Tensor, spike: bool,
+                 parts: PartCounter) -> None:  # fmt: skip
+    """Per-part counts and partial sums of a synapse op of a split group, from x."""
+    op = node.op
+    assert isinstance(op, Conv2d | Linear)
+    weight = ctx.params[op.weight]
+    tiles = ctx.conv_tiles.get(node.name)
+    if tiles is None and isinstance(op, Conv2d):
+        in_shape = ctx.graph.meta(node.inputs[0]).shape
+        tiles = ctx.conv_tiles[node.name] = parts.conv_tiles(weight, in_shape)
+    parts.dense_counts(ctx.acc, ctx.pending, ctx.starts[node.name], weight, x, spike, tiles)
 
 
 def _fan_in(ctx: Context, node: Node) -> int:

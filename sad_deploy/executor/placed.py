@@ -1,4 +1,5 @@
-"""``PlacedSites``: the executor's view of a Placement (sides, element splits, spike routing).
+"""``PlacedSites``: the executor's view of a Placement (sides, element splits, spike routing,
+input-channel parts).
 
 Element splits and routing tables are built once per node on first use (``tiles``); counts
 of all time steps of a node are then a few array reductions.
@@ -7,6 +8,7 @@ of all time steps of a node are then a few array reductions.
 from __future__ import annotations
 
 from sad_deploy.counts import CoreId
+from sad_deploy.executor.parts import PartCounter
 from sad_deploy.executor.routing import Geometry
 from sad_deploy.executor.sites import Side
 from sad_deploy.executor.split import Splitter
@@ -26,6 +28,8 @@ class PlacedSites:
         self.geo = Geometry(placement, profile)
         self._splitters: dict[str, Splitter | None] = {}
         self._routers: dict[str, Router | None] = {}
+        self._parts: dict[str, PartCounter | None] = {}
+        self._order = {n.name: i for i, n in enumerate(graph.nodes)}
 
     def _group(self, node: str) -> str | None:
         group = self.placement.node_group.get(node)
@@ -67,3 +71,22 @@ class PlacedSites:
         if not dests:
             return None
         return Router(self.graph, self.tables[node], dests, self.geo)
+
+    def parts(self, node: str) -> PartCounter | None:
+        """Per-part counts of a synapse op of a group split by input channel (None: unsplit)."""
+        if node not in self._parts:
+            self._parts[node] = self._build_parts(node)
+        return self._parts[node]
+
+    def _build_parts(self, node: str) -> PartCounter | None:
+        group = self._group(node)
+        table = None if group is None else self.tables[group]
+        if table is None or table.parts == 1 or node not in dict(table.splits):
+            return None
+        split = self.splitter(node)
+        assert split is not None
+        ops = [op for op, _ in table.splits]
+        shape = self.graph.meta(table.group).shape
+        merged = len(ops) > 1 and all(self.graph.meta(op).shape == shape for op in ops)
+        last = node == max(ops, key=self._order.__getitem__)
+        return PartCounter(self.graph, node, table, split, self.geo, last, merged)

@@ -14,11 +14,16 @@ destination cores; per spike and step:
     hops_ew/ns    = XY (dimension-order) tile hops of the other packets: ``tile_hops`` on one
                     chip, global mesh distance (chip meshes side by side) across chips
     chip_crossings = ``chip_hops`` between the source and destination chips
+
+A group split by input channel is read by each of its parts on that part's cores, the part's
+synapse ops passing only the input channels it holds (``Keep``, ``walk_masks``): a spike goes
+to the part that holds its channel, a direct input to the soma part (``tiles.router_dests``).
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping
+from types import MappingProxyType
 
 import numpy as np
 
@@ -159,14 +164,38 @@ MASK_MAPS: Mapping[type[Op], MaskFn] = {
 }
 
 
-def walk_masks(graph: Graph, path: tuple[Step, ...], masks: Masks) -> Masks:
-    """Masks over the value at the end of ``path``, from masks over its start."""
+Keep = Mapping[str, tuple[int, int]]
+"""Synapse op -> the [lo, hi) input-channel offsets one part of a split group holds (absent:
+every channel); offsets count inside the op's channel group (a linear's input features)."""
+
+NO_KEEP: Keep = MappingProxyType({})
+
+
+def _keep_channels(graph: Graph, node: Node, lo_hi: tuple[int, int], m: Masks) -> Masks:
+    """Input masks of a synapse op restricted to the channels one part holds."""
+    op = node.op
+    if isinstance(op, Conv2d):
+        axis, per = 1, len(m[1]) // op.groups
+    else:
+        axis = 1 if len(node.meta.shape) == 2 else 3
+        per = len(m[axis])
+    offset = np.arange(len(m[axis])) % per
+    out = [mk.copy() for mk in m]
+    out[axis] &= (offset >= lo_hi[0]) & (offset < lo_hi[1])
+    return out
+
+
+def walk_masks(graph: Graph, path: tuple[Step, ...], masks: Masks, keep: Keep = NO_KEEP) -> Masks:
+    """Masks over the value at the end of ``path``, from masks over its start; a synapse op
+    named in ``keep`` passes only the input channels of its range."""
     for step in path:
         node = graph.node(step.node)
         fn = MASK_MAPS.get(type(node.op))
         if fn is None:
             raise PartitionError(f"{node.where()}: {node.op.type_name} on a dendritic path")
         masks = fn(graph, node, step.index, masks)
+        if node.name in keep:
+            masks = _keep_channels(graph, node, keep[node.name], masks)
     return masks
 
 

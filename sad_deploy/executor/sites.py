@@ -13,6 +13,7 @@ from sad_deploy.counts import CoreId
 from sad_deploy.ir import Graph, HostOp
 
 if TYPE_CHECKING:
+    from sad_deploy.executor.parts import PartCounter
     from sad_deploy.executor.split import Splitter
     from sad_deploy.executor.tiles import Router
 
@@ -41,6 +42,10 @@ class Sites(Protocol):
         """Packets, hops and crossings of a neuron node's spikes (None: no packets)."""
         ...
 
+    def parts(self, node: str) -> PartCounter | None:
+        """Per-part counts of a synapse op of a group split by input channel (None: unsplit)."""
+        ...
+
 
 class VirtualSites:
     """No placement: host ops on the host, all else on core 0, no packets."""
@@ -62,4 +67,8 @@ class VirtualSites:
 
     def router(self, node: str) -> Router | None:
         """No routing on one virtual core."""
+        return None
+
+    def parts(self, node: str) -> PartCounter | None:
+        """Nothing is split on one virtual core."""
         return None

@@ -48,6 +48,8 @@ class Splitter:
         per_tile = np.einsum("a,b,c,d->abcd", *per_axis).reshape(-1)
         self.missing = numel - int(per_tile.sum())
         per_tile[0] += self.missing
+        self.per_tile = per_tile.astype(np.int64)
+        """Elements each tile holds (the ones no tile holds on tile 0)."""
         self.order = np.argsort([g / n for g, n in zip(self.grid, self.view, strict=True)])
         used = per_tile > 0
         self.cores = np.unique(table.cores[used])
@@ -117,23 +119,35 @@ def _tap_hits(onehot: torch.Tensor, size_in: int, k: int, stride: int, pad: int,
 
 
 class ConvTileEvents:
-    """Synaptic events per destination tile of one conv, from its input's non-zero mask."""
+    """Synaptic events per destination tile of one conv, from its input's non-zero mask.
+
+    With ``channel_part`` (the input-channel part of each input channel, ``parts``), events
+    are counted per (part, tile): Wd's rows are repeated per part, each keeping the columns of
+    its own channels.
+    """
 
     def __init__(self, op: Conv2d, weight: torch.Tensor, in_shape: tuple[int, ...],
-                 split: Splitter) -> None:  # fmt: skip
+                 split: Splitter, channel_part: torch.Tensor | None = None,
+                 parts: int = 1) -> None:  # fmt: skip
         o_ch, c_g, kh, kw = weight.shape
         _, c_in, h, w = in_shape
         g0, g1, g2, g3 = split.onehot
         nz = (weight != 0).to(torch.float64).reshape(op.groups, o_ch // op.groups, c_g, kh, kw)
         wd = torch.einsum("dgo,gocuv->dgcuv", g1.reshape(-1, op.groups, o_ch // op.groups), nz)
-        self.wd = wd.reshape(g1.shape[0], c_in * kh * kw)
+        wd = wd.reshape(1, g1.shape[0], c_in, kh * kw)
+        if channel_part is not None:
+            own = channel_part[None, :] == torch.arange(parts)[:, None]  # (parts, c_in)
+            wd = wd * own.to(torch.float64)[:, None, :, None]
+        self.parts = wd.shape[0]
+        self.wd = wd.reshape(self.parts * g1.shape[0], c_in * kh * kw)
         self.a_h = _tap_hits(g2, h, kh, op.stride[0], op.padding[0], op.dilation[0])
         self.a_w = _tap_hits(g3, w, kw, op.stride[1], op.padding[1], op.dilation[1])
         self.g0 = None if split.identity[0] else g0
         self.split = split
 
     def tiles(self, x: torch.Tensor) -> torch.Tensor:
-        """(T, tiles) events of every step of held spikes x (T, N, C, H, W), covered only."""
+        """(T, tiles) events of every step of held spikes x (T, N, C, H, W), covered only;
+        (T, parts, tiles) when counted per part."""
         steps = x.shape[0]
         y = (x != 0).to(torch.float64)
         if self.g0 is not None:
@@ -144,9 +158,9 @@ class ConvTileEvents:
         y = y.transpose(3, 4) @ self.a_h.reshape(-1, self.a_h.shape[2]).T  # (t,n0,c,W,g2*kh)
         y = y.transpose(3, 4) @ self.a_w.reshape(-1, self.a_w.shape[2]).T  # (t,n0,c,g2kh,g3kw)
         y = y.reshape(t, n0, c, g2, kh, g3, kw).permute(0, 1, 3, 5, 2, 4, 6)
-        ac = y.reshape(t * n0 * g2 * g3, -1) @ self.wd.T  # (t*n0*g2*g3, g1)
-        ac = ac.reshape(t, n0, g2, g3, -1).permute(0, 1, 4, 2, 3)
-        return ac.reshape(steps, -1)
+        ac = y.reshape(t * n0 * g2 * g3, -1) @ self.wd.T  # (t*n0*g2*g3, parts*g1)
+        ac = ac.reshape(t, n0, g2, g3, self.parts, -1).permute(0, 4, 1, 5, 2, 3)
+        return ac.reshape(steps, -1) if self.parts == 1 else ac.reshape(steps, self.parts, -1)
 
 
 def flat_index(split: Splitter) -> np.ndarray:

@@ -13,26 +13,40 @@ splits) or one small matrix product per axis (spike routing), for all time steps
   sent to destination tile, as s contracted with J_a[(A, d), i] = 1[src coord(i) = A] *
   M_a[d, i] axis by axis. A destination core that holds several reading tiles (shared cores,
   several core terms) must receive each spike once: those cores are counted element-wise
-  from their union of reads instead ("explicit" entries).
+  from their union of reads instead ("explicit" entries). A group split by input channel
+  reads as one slice set per part (``router_dests``): part k's cores, with its synapse ops
+  passing only the channels part k holds, so a spike goes to the part of its channel.
 """
 
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
+from types import MappingProxyType
 
 import numpy as np
 import torch
 
 from sad_deploy.counts import CountAccumulator
-from sad_deploy.executor.routing import Geometry, flat_product, tile_masks, walk_masks
+from sad_deploy.executor.routing import (
+    NO_KEEP,
+    Geometry,
+    Keep,
+    flat_product,
+    tile_masks,
+    walk_masks,
+)
 from sad_deploy.ir import Graph
 from sad_deploy.partition import NeuronGroup, SliceTable
 from sad_deploy.partition.groups import Step
 from sad_deploy.partition.intervals import view4
 
-Dests = list[tuple[SliceTable, list[tuple[Step, ...]]]]
-"""Destination tables reading a source and the path of each of their core terms on it."""
+Route = tuple[tuple[Step, ...], Keep]
+"""The path of one core term and the input channels its slices hold (``routing.Keep``)."""
+
+Dests = list[tuple[SliceTable, list[Route]]]
+"""Destination slice sets reading a source (one per part of a split group, ``cores`` being
+that part's) and the route of each of their core terms on it."""
 
 
 def _view(shape: tuple[int, ...]) -> tuple[int, int, int, int]:
@@ -46,14 +60,17 @@ def _flat(coords: list[np.ndarray], grid: tuple[int, ...]) -> np.ndarray:
     return ((coords[0] * grid[1] + coords[1]) * grid[2] + coords[2]) * grid[3] + coords[3]
 
 
-def axis_masks(graph: Graph, table: SliceTable, path: tuple[Step, ...]) -> list[np.ndarray]:
+def axis_masks(
+    graph: Graph, table: SliceTable, path: tuple[Step, ...], keep: Keep = NO_KEEP
+) -> list[np.ndarray]:
     """Per axis a: (grid[a], n_a) masks over the value at the end of ``path`` read by tile
     coordinate d on axis a (one walk per coordinate, all axes walked together)."""
     g, gshape = table.grid, graph.meta(table.group).shape
     rows: list[list[np.ndarray]] = [[] for _ in range(4)]
     for k in range(max(g)):
         coords = [np.array(min(k, n - 1)) for n in g]
-        masks = walk_masks(graph, path, tile_masks(table, int(_flat(coords, g)), gshape))
+        flat = int(_flat(coords, g))
+        masks = walk_masks(graph, path, tile_masks(table, flat, gshape), keep)
         for a in range(4):
             if k < g[a]:
                 rows[a].append(masks[a])
@@ -96,7 +113,7 @@ class Router:
         shape = graph.meta(src.group).shape
         self.view = _view(shape)
         coords = group_coords(src, shape)
-        masks = [[axis_masks(graph, t, p) for p in paths] for t, paths in dests]
+        masks = [[axis_masks(graph, t, p, k) for p, k in paths] for t, paths in dests]
         explicit = _explicit_cores(dests, masks)
         self.units: list[_Unit] = []
         src_c: list[np.ndarray] = []
@@ -214,15 +231,41 @@ def _explicit_pairs(
     return elem, entry.reshape(-1), src.cores[ent % n_src], ent // n_src
 
 
+def part_table(table: SliceTable, part: int) -> SliceTable:
+    """The slices of one input-channel part of a split group: its tiles on that part's cores."""
+    if part == 0:
+        return table
+    return replace(table, cores=table.part_cores[:, part - 1].copy(), parts=1,
+                   part_cores=np.zeros((0, 0), dtype=np.int64), splits=())  # fmt: skip
+
+
+def part_routes(table: SliceTable, paths: list[tuple[Step, ...]]) -> list[list[Route]]:
+    """Per part, the routes of ``paths`` its slices read (``partition.reads``' rule): part k
+    holds channels [b_k, b_k+1) of every split op; a path through no split op (a direct
+    input, an op left whole) reaches the soma part only."""
+    if table.parts == 1:
+        return [[(p, NO_KEEP) for p in paths]]
+    out: list[list[Route]] = []
+    for k in range(table.parts):
+        keep = MappingProxyType({op: (b[k], b[k + 1]) for op, b in table.splits})
+        out.append([(p, keep) for p in paths if k == 0 or any(s.node in keep for s in p)])
+    return out
+
+
 def router_dests(
     groups: Mapping[str, NeuronGroup], tables: Mapping[str, SliceTable], src: str
 ) -> Dests:
-    """Destination tables reading ``src`` and, for each, the paths of its core terms on it."""
-    out = []
+    """Destination slice sets reading ``src`` (every part of a split group) and the routes of
+    their core terms on it."""
+    out: Dests = []
     for g in groups.values():
         if g.name not in tables:
             continue
         paths = [t.path for t in g.terms if t.kind == "core" and t.value == src]
-        if paths:
-            out.append((tables[g.name], paths))
+        if not paths:
+            continue
+        table = tables[g.name]
+        for k, routes in enumerate(part_routes(table, paths)):
+            if routes:
+                out.append((part_table(table, k), routes))
     return out
