@@ -96,3 +96,27 @@ def split_conv_graph(cin: int = 16, size: int = 6, steps: int = 3, seed: int = 0
     h = b.add("add_real", Add(), [b.add("add", Add(), [h, side]), r])
     b.output("out", b.add("lif1", LIF(), [h]))
     return b.build()
+
+
+def assert_integer_program_exact(graph: Graph, inputs: dict[str, torch.Tensor]) -> None:
+    """Lower, place on loihi2 and quantize ``graph`` as compile does; then both backends must
+    equal ``run_quantized`` bit for bit and agree on every count cell."""
+    from sad_deploy.executor import BACKENDS, run
+    from sad_deploy.hwprofile import load_profile
+    from sad_deploy.partition import partition
+    from sad_deploy.pipeline.lower import lower
+    from sad_deploy.quantize import quantize_graph, run_quantized
+
+    profile = load_profile("loihi2")
+    lowered = lower(graph)
+    placement = partition(lowered, profile)
+    program = quantize_graph(lowered, profile, [inputs])
+    assert not program.is_identity
+    ref = run_quantized(program, inputs)
+    results = [run(program, inputs, placement, backend=b) for b in BACKENDS]
+    for backend, result in zip(BACKENDS, results, strict=True):
+        for key, value in ref.outputs.items():
+            assert torch.equal(result.outputs[key], value), (backend, key)
+    dense, event = results
+    assert dense.counts.cells == event.counts.cells
+    assert len(dense.per_core) > 1 and dense.total.ac > 0 and dense.total.packets > 0

@@ -11,7 +11,7 @@ from sad_deploy.executor import run
 from sad_deploy.ir import Graph, SynapseOp
 from sad_deploy.sad import SAD, build_model
 from sad_deploy.tracing import trace
-from tests.test_executor_helpers import independent_events
+from tests.test_executor_helpers import assert_integer_program_exact, independent_events
 from tests.test_trace import FORWARD_KEYS, graph_inputs, scene, torch_reference
 
 Inputs = dict[str, torch.Tensor]
@@ -96,3 +96,13 @@ def test_event_backend_matches_torch_within_float_rounding(
     for key in (*FORWARD_KEYS, "costvolume"):
         scale = ref[key].abs().max().clamp(min=1e-6)
         assert ((event.outputs[key] - ref[key]).abs().max() / scale).item() <= 1e-4, key
+
+
+@pytest.mark.slow
+def test_integer_program_equals_the_reference_in_both_backends_with_a_placement(
+    case: tuple[Graph, Inputs, dict[str, torch.Tensor]],
+) -> None:
+    # Its SEW residual streams stay float in the quantized program; the event backend once
+    # summed their spike-driven convs in event order and drifted from the reference.
+    graph, inputs, _ = case
+    assert_integer_program_exact(graph, inputs)

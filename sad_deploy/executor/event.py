@@ -15,8 +15,10 @@ Float guarantee: each output sums the same weights (plus bias) in float32 as tor
 conv, but in event order, so real outputs may differ from the dense backend in the last bits
 (on the tiny SAD model: <= 5e-7 relative, no spike flipped in our runs; a flip near threshold
 is possible and then counts downstream differ). When every partial sum is exactly
-representable (integer or dyadic weights; quantized graphs) outputs and counts are bitwise
-equal to the dense backend's.
+representable (integer or dyadic weights) outputs and counts are bitwise equal to the dense
+backend's. A quantized program's core nodes run in integers; its float nodes (for example a
+real residual stream the quantizer keeps in float) take the dense kernel in both backends
+(``Context.float_reference``), so both equal ``run_quantized`` bit for bit.
 """
 
 from __future__ import annotations

@@ -80,6 +80,10 @@ class Context:
     pending: Pending = field(default_factory=dict)
     """Partial sums of split groups whose last split op has not run yet (``parts``)."""
 
+    float_reference: bool = False
+    """The float nodes of a quantized program: they must equal ``run_quantized`` bit for bit,
+    so they take the interpreter's dense kernel in both backends (their events still count)."""
+
     overwritable: set[str] = field(default_factory=set)
     """Values a single reader may overwrite: temporaries (not inputs, outputs or recorded)
     that own their memory (``note_fresh``)."""
@@ -220,7 +224,7 @@ def _fan_in(ctx: Context, node: Node) -> int:
 def _synapse(ctx: Context, node: Node, ins: Inputs) -> torch.Tensor:
     x = ins[0]
     spike = ctx.graph.meta(node.inputs[0]).kind == "spike"
-    if ctx.backend == "event" and spike:
+    if ctx.backend == "event" and spike and not ctx.float_reference:
         return _event_synapse(ctx, node, x)
     out = run_node(node, ins, ctx.params)
     ctx.owned.add(node.name)  # a conv's fresh result (viewed with its time axis)

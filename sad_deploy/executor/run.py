@@ -216,6 +216,7 @@ def run(
     ctx = Context(graph, params_as_tensors(graph), backend, sites, starts, CountAccumulator(),
                   state or {})  # fmt: skip
     ctx.overwritable = {n.name for n in graph.nodes} - keep
+    ctx.float_reference = ints is not None
     boundary = _Boundary(ctx)
     values = {
         i.name: to_held(inputs[i.name], i.meta, f"graph input %{i.name}") for i in graph.inputs
