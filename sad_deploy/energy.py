@@ -27,7 +27,7 @@ Literature accountings at 45 nm (`paper_formula`, `exact_45nm`, `ann_counterpart
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from types import MappingProxyType
 from typing import Any, Final, Literal
@@ -153,21 +153,31 @@ class Ledger:
 class MacRule:
     """Where the MACs of real-input synapse ops run, and what they cost there."""
 
-    on_core: Callable[[OpCounts], int]
-    on_host: Callable[[OpCounts], int]
+    core_field: str | None
+    """The OpCounts field of the MACs charged on cores (None: none)."""
+    host_field: str | None
+    """The OpCounts field of the MACs run on the host (None: none)."""
     event: str
     """Event name of the on-core cost (`energy.<event>_pj`, `latency.<event>_ns`)."""
+
+    def on_core(self, counts: OpCounts) -> int:
+        """MACs charged on cores."""
+        return 0 if self.core_field is None else int(getattr(counts, self.core_field))
+
+    def on_host(self, counts: OpCounts) -> int:
+        """MACs run on the host."""
+        return 0 if self.host_field is None else int(getattr(counts, self.host_field))
 
 
 MAC_RULES: Final[Mapping[MacSite, MacRule]] = MappingProxyType(
     {
         # The abstract float chip computes every dense product at E_MAC.
-        "chip": MacRule(lambda c: c.mac_dense, lambda c: 0, "mac"),
+        "chip": MacRule("mac_dense", None, "mac"),
         # A graded-spike chip sends only non-zero values; each graded event reaching a
         # synapse costs one synaptic op (the payload multiply is part of it, as on Loihi 2).
-        "core": MacRule(lambda c: c.mac_effective, lambda c: 0, "synop"),
+        "core": MacRule("mac_effective", None, "synop"),
         # A binary-spike chip cannot take real inputs: those ops run densely on the host.
-        "host": MacRule(lambda c: 0, lambda c: c.mac_dense, "mac"),
+        "host": MacRule(None, "mac_dense", "mac"),
     }
 )
 

@@ -36,7 +36,11 @@ from dataclasses import dataclass
 from types import MappingProxyType
 from typing import Final, Protocol, overload, runtime_checkable
 
+import numpy as np
+
 from sad_deploy.counts import OpCounts
+from sad_deploy.counts.core_steps import CoreSteps
+from sad_deploy.counts.ops import FIELD_NAMES
 from sad_deploy.energy import (
     MAC_RULES,
     FieldUse,
@@ -66,10 +70,12 @@ _NETWORK: Final = (
     ("hop_north_south", "hops_ns"),
     ("hop_chip", "chip_crossings"),
 )
-_NEURON_TIME: Final[Mapping[str, Callable[[int, int, float, float], float]]] = MappingProxyType(
-    {
+_NEURON_TIME: Final[Mapping[str, Callable[..., np.ndarray]]] = MappingProxyType(
+    {  # (active, inactive counts per cell, t_active, t_inactive) -> ns per cell
         "serial": lambda a, i, ta, ti: a * ta + i * ti,
-        "parallel": lambda a, i, ta, ti: max(ta if a else 0.0, ti if i else 0.0),
+        "parallel": lambda a, i, ta, ti: np.maximum(
+            np.where(a > 0, ta, 0.0), np.where(i > 0, ti, 0.0)
+        ),
     }
 )
 
@@ -96,21 +102,25 @@ def _chip_use(
     )
 
 
-def _check_rows(per_core_steps: Mapping[int, Sequence[OpCounts]]) -> int:
-    lengths = {len(row) for row in per_core_steps.values()}
-    if len(lengths) > 1:
-        raise ExecutionError(
-            f"per-core step counts have different lengths {sorted(lengths)}; every core needs "
-            "one OpCounts per global time step (zeros when idle)"
-        )
-    sent = sum(c.packets for row in per_core_steps.values() for c in row)
-    got = sum(c.packets_in for row in per_core_steps.values() for c in row)
+def _cells_of(per_core_steps: Mapping[int, Sequence[OpCounts]] | CoreSteps) -> CoreSteps:
+    """The cells of the latency input, checked: equal row lengths, packets sent = received."""
+    if isinstance(per_core_steps, CoreSteps):
+        cells = per_core_steps
+    else:
+        lengths = {len(row) for row in per_core_steps.values()}
+        if len(lengths) > 1:
+            raise ExecutionError(
+                f"per-core step counts have different lengths {sorted(lengths)}; every core "
+                "needs one OpCounts per global time step (zeros when idle)"
+            )
+        cells = CoreSteps.of_rows(per_core_steps)
+    sent, got = int(cells.column("packets").sum()), int(cells.column("packets_in").sum())
     if sent != got:
         raise ExecutionError(
             f"per-core counts send {sent} packets but receive {got}; count packets at the "
             "source core and packets_in at the destination core"
         )
-    return lengths.pop() if lengths else 0
+    return cells
 
 
 def _unit_costs(led: Ledger, total: OpCounts, site: MacSite) -> dict[str, float]:
@@ -129,17 +139,27 @@ def _unit_costs(led: Ledger, total: OpCounts, site: MacSite) -> dict[str, float]
     }
 
 
-def _core_times(
-    c: OpCounts, t: Mapping[str, float], site: MacSite, neuron: str
-) -> tuple[float, float]:
-    """(compute, network) ns of one core in one step."""
-    rule = MAC_RULES[site]
-    a, i = c.neuron_updates_active, c.neuron_updates_inactive
+def _cell_times(
+    cells: CoreSteps, t: Mapping[str, float], site: MacSite, neuron: str
+) -> tuple[np.ndarray, np.ndarray]:
+    """(compute, network) ns of every cell, in the order of the module docstring's sums."""
+    col = {f: cells.column(f) for f in FIELD_NAMES}
+    a, i = col["neuron_updates_active"], col["neuron_updates_inactive"]
     compute = _NEURON_TIME[neuron](a, i, t["neuron_update_active"], t["neuron_update_inactive"])
-    compute += sum(getattr(c, f) * t[e] for e, f in _COMPUTE)
-    compute += rule.on_core(c) * t[rule.event]
-    network = sum(getattr(c, f) * t[e] for e, f in _NETWORK)
-    return compute, network
+    compute = compute + _weighted(col, t, _COMPUTE)
+    rule = MAC_RULES[site]
+    if rule.core_field is not None:
+        compute = compute + col[rule.core_field] * t[rule.event]
+    return compute, _weighted(col, t, _NETWORK)
+
+
+def _weighted(
+    col: Mapping[str, np.ndarray], t: Mapping[str, float], terms: Sequence[tuple[str, str]]
+) -> np.ndarray:
+    out = np.zeros(len(next(iter(col.values()))), dtype=np.float64)
+    for e, f in terms:
+        out = out + col[f] * t[e]
+    return out
 
 
 def _host_time(
@@ -155,7 +175,7 @@ def _host_time(
 
 
 def estimate_steps(
-    per_core_steps: Mapping[int, Sequence[OpCounts]],
+    per_core_steps: Mapping[int, Sequence[OpCounts]] | CoreSteps,
     profile: HardwareProfile,
     *,
     tiles_used: int | None = None,
@@ -171,11 +191,12 @@ def estimate_steps(
     lists them in `excluded` (the total is then a lower bound), instead of raising.
     """
     site = site or mac_site(profile)
-    n_steps = _check_rows(per_core_steps)
-    tiles, chips = _chip_use(profile, sorted(per_core_steps), tiles_used, chips_used)
+    cells = _cells_of(per_core_steps)
+    n_steps = cells.n_steps
+    tiles, chips = _chip_use(profile, cells.cores.tolist(), tiles_used, chips_used)
     led, events = (Ledger(profile, PARTS, fallback, unknown) for _ in range(2))
     clock, uses = CLOCKS[profile.timestep.mode](profile, led, tiles, chips, n_steps)
-    total = sum((c for row in per_core_steps.values() for c in row), OpCounts())
+    total = cells.total()
     notes: list[str] = []
     unit: dict[str, float] | None = None
     try:
@@ -185,7 +206,7 @@ def estimate_steps(
             raise
         notes.append(f"busy time unknown ({err}): each step is one tick, overruns not checked")
     neuron = profile.core.neuron_update or "serial"
-    steps, per_core = _steps(per_core_steps, n_steps, unit, site, neuron, clock)
+    steps, per_core = _steps(cells, unit, site, neuron, clock)
     host_ops = host_flops + total.host_flops + MAC_RULES[site].on_host(total)
     host_s, host_notes = _host_time(led, profile, host_ops, fallback)
     notes += host_notes + _overruns(profile, steps, clock)
@@ -195,28 +216,36 @@ def estimate_steps(
 
 
 def _steps(
-    per_core_steps: Mapping[int, Sequence[OpCounts]],
-    n_steps: int,
+    cells: CoreSteps,
     unit: Mapping[str, float] | None,
     site: MacSite,
     neuron: str,
     clock: Clock,
 ) -> tuple[list[StepTime], dict[int, float]]:
-    """Step times and per-core compute totals (s); unknown busy time leaves only the clock."""
-    steps, per_core = [], dict.fromkeys(per_core_steps, 0.0)
-    for s in range(n_steps):
-        if unit is None:
-            steps.append(StepTime(0.0, 0.0, max(clock.fixed_ns, clock.floor_ns), None))
-            continue
-        times = {k: _core_times(row[s], unit, site, neuron) for k, row in per_core_steps.items()}
-        for k, (comp, _) in times.items():
-            per_core[k] += comp * NS
-        crit = max(times, key=lambda k: (times[k][0], -k))
-        compute = times[crit][0]
-        network = max(n for _, n in times.values())
-        sync = max(clock.fixed_ns, clock.floor_ns - compute - network)
-        steps.append(StepTime(compute, network, sync, crit if compute > 0 else None))
-    return steps, per_core
+    """Step times and per-core compute totals (s); unknown busy time leaves only the clock.
+
+    The critical core of a step is the busiest, the lowest id among equals; idle cores count 0.
+    """
+    ids = cells.cores.tolist()
+    per_core = np.zeros(len(ids), dtype=np.float64)
+    if unit is None:
+        idle = StepTime(0.0, 0.0, max(clock.fixed_ns, clock.floor_ns), None)
+        return [idle] * cells.n_steps, dict.fromkeys(ids, 0.0)
+    compute, network = _cell_times(cells, unit, site, neuron)
+    order = np.argsort(cells.step, kind="stable")
+    bounds = np.searchsorted(cells.step[order], np.arange(cells.n_steps + 1))
+    steps = []
+    for s in range(cells.n_steps):
+        at = order[bounds[s] : bounds[s + 1]]
+        comp = np.zeros(len(ids), dtype=np.float64)
+        comp[cells.core_index[at]] = compute[at]
+        per_core += comp * NS  # step by step, as the per-core sums are defined
+        crit = int(np.argmax(comp)) if len(ids) else 0
+        busy = float(comp[crit]) if len(ids) else 0.0
+        net = float(network[at].max(initial=0.0))
+        sync = max(clock.fixed_ns, clock.floor_ns - busy - net)
+        steps.append(StepTime(busy, net, sync, ids[crit] if busy > 0 else None))
+    return steps, dict(zip(ids, per_core.tolist(), strict=True))
 
 
 def _overruns(profile: HardwareProfile, steps: list[StepTime], clock: Clock) -> list[str]:
@@ -286,6 +315,14 @@ class StepCounts(Protocol):
 
 
 @runtime_checkable
+class CellWork(Protocol):
+    """Optional: a run result that also gives its per-core steps as arrays (faster)."""
+
+    @property
+    def core_steps(self) -> CoreSteps: ...
+
+
+@runtime_checkable
 class HostWork(Protocol):
     """Optional: a run result that also reports its host work."""
 
@@ -316,7 +353,7 @@ def estimate_run(
     if host_flops is None:
         host_flops = result.host_flops if isinstance(result, HostWork) else 0
     return estimate_steps(
-        result.per_core_steps,
+        result.core_steps if isinstance(result, CellWork) else result.per_core_steps,
         profile,
         tiles_used=placement.tiles_used,
         chips_used=placement.chips_used,

@@ -6,6 +6,7 @@ import json
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
+import numpy as np
 import pytest
 
 from sad_deploy import latency
@@ -200,3 +201,30 @@ def test_partial_sum_packets_take_the_network_time_of_their_hops() -> None:
         {0: [sent], 1: [OpCounts(packets_in=2)]}, load_profile("loihi1")
     ).steps
     assert step.network_ns == pytest.approx(2 * 4.1)
+
+
+@pytest.mark.parametrize("neuron", ["serial", "parallel"])
+def test_array_cells_give_the_report_of_the_rows(neuron: str) -> None:
+    # Random sparse cells over 40 cores (some idle in some steps, one idle always), 6 steps.
+    rng = np.random.default_rng(0)
+    cells = []
+    for core in range(40):
+        for step in range(6):
+            if core == 7 or rng.random() < 0.4:
+                continue
+            values = {f: int(rng.integers(0, 50)) for f in ("ac", "spikes", "packets_in")}
+            values["mac_dense"] = int(rng.integers(0, 20))
+            values["mac_effective"] = int(rng.integers(0, values["mac_dense"] + 1))
+            values["neuron_updates_active"] = int(rng.integers(0, 3))
+            values["hops_ew"] = int(rng.integers(0, 9))
+            cells.append((("n", core, step), OpCounts(**values)))
+    cells.append((("n", 7, 0), ZERO))  # a core that is used but never busy
+    sent = sum(c.packets_in for _, c in cells)
+    cells.append((("src", 3, 5), OpCounts(packets=sent)))
+    table = CountTable.from_cells(cells)
+    profile = _update(load_profile("loihi2"), "core", neuron_update=neuron)
+    rows = latency.estimate_steps(table.per_core_steps(), profile, unknown="exclude")
+    arrays = latency.estimate_steps(table.core_steps(), profile, unknown="exclude")
+    assert arrays == rows
+    assert 7 in arrays.core_compute_s and arrays.core_compute_s[7] == 0.0
+    assert arrays.critical_core is not None and arrays.total_s > 0

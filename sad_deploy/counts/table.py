@@ -10,6 +10,7 @@ from typing import Any, Final
 
 import numpy as np
 
+from sad_deploy.counts.core_steps import CoreSteps
 from sad_deploy.counts.ops import (
     _FIELD_INDEX,
     FIELD_NAMES,
@@ -63,6 +64,11 @@ class _Rows(Mapping[Any, OpCounts]):
 
     def __iter__(self) -> Iterator[Any]:
         return iter(self._keys)
+
+    @property
+    def rows(self) -> np.ndarray:
+        """The int64 field rows, in key order."""
+        return self._rows
 
     def __len__(self) -> int:
         return len(self._keys)
@@ -238,14 +244,32 @@ class CountTable:
         """Counts of work on the host (core id `HOST`)."""
         return self.by_core.get(HOST, ZERO)
 
+    def core_steps(self, n_steps: int | None = None) -> CoreSteps:
+        """The cells of `per_core_steps` that hold counts, as arrays (latency's fast input)."""
+        steps = self._steps_at_least(n_steps)
+        cells = self.by_core_step
+        keys = [(k, i) for i, k in enumerate(cells) if k[0] is not None]
+        if isinstance(cells, _Rows):
+            rows = cells.rows[[i for _, i in keys]] if keys else np.zeros((0, len(FIELD_NAMES)))
+        else:
+            rows = np.asarray([[getattr(cells[k], f) for f in FIELD_NAMES] for k, _ in keys])
+        core = np.asarray([k[0] for k, _ in keys], dtype=np.int64)
+        cores, index = np.unique(core, return_inverse=True)
+        step = np.asarray([k[1] for k, _ in keys], dtype=np.int64)
+        return CoreSteps(cores, index.reshape(-1), step, rows.astype(np.int64), steps)
+
+    def _steps_at_least(self, n_steps: int | None) -> int:
+        steps = self.n_steps if n_steps is None else n_steps
+        if steps < self.n_steps:
+            raise ExecutionError(f"n_steps={steps} is less than the table's {self.n_steps} steps")
+        return steps
+
     def per_core_steps(self, n_steps: int | None = None) -> Mapping[int, tuple[OpCounts, ...]]:
         """Core id -> counts of each global step 0..n_steps-1 (zeros where idle); no host.
 
         This is the input of `latency.estimate`.
         """
-        steps = self.n_steps if n_steps is None else n_steps
-        if steps < self.n_steps:
-            raise ExecutionError(f"n_steps={steps} is less than the table's {self.n_steps} steps")
+        steps = self._steps_at_least(n_steps)
         rows: defaultdict[int, list[OpCounts]] = defaultdict(lambda: [ZERO] * steps)
         for (core, step), counts in self.by_core_step.items():
             if core is not None:

@@ -15,6 +15,7 @@ from types import MappingProxyType
 import torch
 
 from sad_deploy.counts import HOST, CountAccumulator, CountTable, OpCounts
+from sad_deploy.counts.core_steps import CoreSteps
 from sad_deploy.errors import ExecutionError
 from sad_deploy.executor.counting import value_bytes
 from sad_deploy.executor.integer import IntegerValues, host_inputs, run_core
@@ -83,6 +84,11 @@ class RunResult:
     def per_core_steps(self) -> Mapping[int, tuple[OpCounts, ...]]:
         """Core -> counts of every global step (zeros where idle), the input of ``latency``."""
         return self.counts.per_core_steps(self.n_steps)
+
+    @property
+    def core_steps(self) -> CoreSteps:
+        """``per_core_steps`` as arrays of the cells that hold counts (latency's fast input)."""
+        return self.counts.core_steps(self.n_steps)
 
     @property
     def host_flops(self) -> int:
