@@ -90,6 +90,10 @@ def test_report_json_validates_against_its_schema(artifact: Path) -> None:
         assert any("hop_chip_ns" in e for e in lat.excluded)
     assert any(s.name == "execute" and "integer numerics" in s.detail for s in report.stages)
     assert report.placement.cores_used == len(report.placement.cores.core)
+    measured = report.placement.measured_traffic  # the executor's counts of this plan
+    assert sum(report.placement.cores.packets or []) == measured["packets"] > 0
+    if any("input-channel split" in n for n in report.placement.notes):
+        assert 0 < measured["partial_sum_packets"] < measured["packets"]
     assert report.plan.status == "ok" and len(report.plan.final_traj) == 6
     assert any(r.firing_rate is not None for r in report.layers)
 

@@ -216,7 +216,7 @@ def _notes(plan: Plan, default_rate: float, multiplex_batch: bool) -> list[str]:
     notes = [f"rates: {default_rate} spikes/neuron/step where a group has no calibrated rate"]
     notes += [
         f"input-channel split: {name} in {t.parts} parts per tile, partial sums to the soma "
-        "core as graded spikes every step"
+        "core as graded spikes"
         for name, t in plan.tilings.items()
         if t.parts > 1
     ]

@@ -231,6 +231,20 @@ def core_table(placement: Placement, profile: HardwareProfile, counts: CountTabl
     )
 
 
+#: Executor count fields shown as the measured traffic of a plan.
+MEASURED_TRAFFIC = (
+    "spikes",
+    "packets",
+    "partial_sum_packets",
+    "intra_tile_packets",
+    "hops_ew",
+    "hops_ns",
+    "chip_crossings",
+    "host_bytes_in",
+    "host_bytes_out",
+)
+
+
 def placement_section(
     placement: Placement, profile: HardwareProfile, counts: CountTable
 ) -> PlacementSection:
@@ -256,6 +270,7 @@ def placement_section(
         host_groups=list(placement.host_groups),
         host_nodes=len(placement.host_nodes),
         traffic=traffic,
+        measured_traffic={f: getattr(counts.total, f) for f in MEASURED_TRAFFIC},
         cores=core_table(placement, profile, counts),
         notes=list(placement.notes) + ([] if t.exact else ["hop sums sampled, not exact"]),
     )

@@ -133,6 +133,19 @@ def _latency(r: CompileReport) -> list[Block]:
     ]
 
 
+def _measured(counts: dict[str, int]) -> list[Block]:
+    if not counts:
+        return []
+    rows = tuple((k, num(v)) for k, v in counts.items())
+    return [
+        Para(
+            "Traffic the executor counted over the plan (packets include the partial sums "
+            "of layers split by input channel, sent only when a part delivered events):"
+        ),
+        Table(("quantity", "per plan"), rows),
+    ]
+
+
 def _placement(r: CompileReport) -> list[Block]:
     p = r.placement
     traffic = tuple((k, num(v)) for k, v in p.traffic.items())
@@ -153,6 +166,7 @@ def _placement(r: CompileReport) -> list[Block]:
         ),
         Para("Expected traffic per time step (partitioner, calibrated firing rates):"),
         Table(("quantity", "per step"), traffic),
+        *_measured(p.measured_traffic),
         *[Para(f"Note: {n}") for n in p.notes],
         Figure("mesh", "Used cores on the mesh: neurons per core and packets sent"),
     ]

@@ -206,6 +206,11 @@ class PlacementSection(_Model):
     host_groups: list[str]
     host_nodes: int | None
     traffic: dict[str, float] = Field(description="Expected traffic per step (partitioner).")
+    measured_traffic: dict[str, int] = Field(
+        default_factory=dict,
+        description="Traffic the executor counted over the whole plan (packets include the "
+        "partial sums of layers split by input channel).",
+    )
     cores: CoreTable
     notes: list[str]
 
