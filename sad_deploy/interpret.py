@@ -12,7 +12,7 @@ kernel bug and raises ``ExecutionError`` naming the node.
 
 from __future__ import annotations
 
-from collections.abc import Collection, Mapping
+from collections.abc import Collection, Iterator, Mapping
 from dataclasses import dataclass
 from typing import Literal, TypeAlias
 
@@ -33,6 +33,7 @@ __all__ = [
     "Record",
     "TensorDiff",
     "compare_outputs",
+    "evaluate",
     "from_held",
     "interpret",
     "params_as_tensors",
@@ -276,3 +277,25 @@ def compare_outputs(
     diffs = tuple(_diff(k, _kind_of(graph, k), a[k], b[k]) for k in common)
     only = tuple(sorted(set(a) ^ set(b)))
     return OutputComparison(diffs, only)
+
+
+def evaluate(
+    graph: Graph, inputs: Mapping[str, Array]
+) -> Iterator[tuple[Node, tuple[torch.Tensor, ...], torch.Tensor]]:
+    """Interpret ``graph`` node by node: (node, held inputs, held output), in graph order.
+
+    Values are freed after their last reader (graph outputs are kept), so a consumer that keeps
+    only what it needs runs within the interpreter's memory, and two graphs can be stepped side
+    by side.
+    """
+    drops = last_reads(graph, set(graph.outputs.values()))
+    values = {i.name: to_held(inputs[i.name], i.meta, f"input %{i.name}") for i in graph.inputs}
+    params = params_as_tensors(graph)
+    for index, node in enumerate(graph.nodes):
+        ins = tuple(values[v] for v in node.inputs)
+        with torch.no_grad():  # per node: a generator must not hold grad mode across yields
+            out = run_node(node, ins, params)
+        values[node.name] = out
+        yield node, ins, out
+        for name in drops.get(index, ()):
+            values.pop(name, None)

@@ -157,10 +157,14 @@ def _quant_summary(rep: QuantReport, qgraph: QuantizedGraph) -> dict[str, float 
 
 
 def _quantize(
-    graph: Graph, profile: HardwareProfile, inputs: Mapping[str, torch.Tensor], log: StageLog
+    graph: Graph,
+    profile: HardwareProfile,
+    inputs: Mapping[str, torch.Tensor],
+    calib: Calibration,
+    log: StageLog,
 ) -> tuple[QuantizedGraph, QuantizationSection]:
-    """Quantize on the calibration scene and compare the integer run with the float one."""
-    qgraph = quantize_graph(graph, profile, [inputs])
+    """Quantize with the calibration run's ranges and compare the integer run with the float."""
+    qgraph = quantize_graph(graph, profile, calib.ranges)
     rep = quantization_report(qgraph, graph, inputs)
     log.record(
         "quantize", "ok", f"{len(qgraph.specs)} core nodes in {type(qgraph.numerics).__name__}"
@@ -269,7 +273,7 @@ def compile_model(options: CompileOptions, observer: Observer | None = None) -> 
         )
     log.record("partition", "ok", f"{placement.cores_used} cores on {placement.chips_used} chips")
     with log.stage("quantize", f"quantizing for {ld.profile.name}"):
-        quantized, quant = _quantize(graph, ld.profile, inputs, log)
+        quantized, quant = _quantize(graph, ld.profile, inputs, calib, log)
     with log.stage("execute", f"running the executor ({options.backend})"):
         result = execute_stage(quantized, inputs, placement, ld.profile, options.backend, log)
     with log.stage("estimate", "energy and latency"):

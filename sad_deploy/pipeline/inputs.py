@@ -8,15 +8,17 @@ needs no more memory than the interpreter itself.
 
 from __future__ import annotations
 
-from collections.abc import Iterator, Mapping
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 import torch
 
 from sad_deploy.data.synthetic import Sample, collate
 from sad_deploy.errors import DataError
-from sad_deploy.interpret import from_held, last_reads, params_as_tensors, run_node, to_held
-from sad_deploy.ir import Graph, NeuronOp, Node, SynapseOp
+from sad_deploy.interpret import evaluate, from_held, to_held
+from sad_deploy.ir import Graph, NeuronOp, SynapseOp
+from sad_deploy.quant.graph_calib import RangeMeter
+from sad_deploy.quant.qspec import CalibrationStats
 from sad_deploy.sad import SADConfig
 from sad_deploy.tracing import planning_candidates
 
@@ -69,28 +71,8 @@ class Calibration:
     """Synapse node -> fraction of its input elements (all steps) that are non-zero."""
     firing_rates: Mapping[str, float]
     """Spiking neuron node -> spikes per neuron per step."""
-
-
-def evaluate(
-    graph: Graph, inputs: Mapping[str, torch.Tensor]
-) -> Iterator[tuple[Node, tuple[torch.Tensor, ...], torch.Tensor]]:
-    """Interpret ``graph`` node by node: (node, held inputs, held output), in graph order.
-
-    Values are freed after their last reader (graph outputs are kept), so a consumer that keeps
-    only what it needs runs within the interpreter's memory, and two graphs can be stepped side
-    by side.
-    """
-    drops = last_reads(graph, set(graph.outputs.values()))
-    values = {i.name: to_held(inputs[i.name], i.meta, f"input %{i.name}") for i in graph.inputs}
-    params = params_as_tensors(graph)
-    for index, node in enumerate(graph.nodes):
-        ins = tuple(values[v] for v in node.inputs)
-        with torch.no_grad():  # per node: a generator must not hold grad mode across yields
-            out = run_node(node, ins, params)
-        values[node.name] = out
-        yield node, ins, out
-        for name in drops.get(index, ()):
-            values.pop(name, None)
+    ranges: CalibrationStats
+    """max |x| and min x of every real value: the quantizer's calibration on this scene."""
 
 
 def graph_outputs(
@@ -104,17 +86,22 @@ def graph_outputs(
 
 
 def calibrate(graph: Graph, inputs: Mapping[str, torch.Tensor]) -> Calibration:
-    """Interpret ``graph`` on ``inputs``, measuring input and firing rates per node."""
+    """Interpret ``graph`` on ``inputs``, measuring input and firing rates and value ranges."""
     bound = set(graph.outputs.values())
     held: dict[str, torch.Tensor] = {}
     in_rates: dict[str, float] = {}
     fire: dict[str, float] = {}
+    meter = RangeMeter(graph)
+    for i in graph.inputs:
+        meter.see(i.name, to_held(inputs[i.name], i.meta, f"input %{i.name}"))
     for node, ins, out in evaluate(graph, inputs):
         if isinstance(node.op, SynapseOp):
             x = ins[0]
             in_rates[node.name] = float((x != 0).sum()) / max(x.numel(), 1)
         if isinstance(node.op, NeuronOp) and node.meta.kind == "spike":
             fire[node.name] = float(out.double().mean()) if out.numel() else 0.0
+        meter.see(node.name, out)
         if node.name in bound:
             held[node.name] = out
-    return Calibration(graph_outputs(graph, held, inputs), in_rates, fire)
+    meter.samples = 1
+    return Calibration(graph_outputs(graph, held, inputs), in_rates, fire, meter.stats())

@@ -1,7 +1,7 @@
 """Calibration of a float graph, and the host/core rule the quantizer shares with the partitioner.
 
-`calibrate_graph` runs the BN-folded float graph (the interpreter, ``record="all"``) on a few
-inputs and keeps, for every real value, max |x| and min x. The quantizer uses them for the
+`calibrate_graph` runs the BN-folded float graph (the interpreter, streamed) on a few inputs
+and keeps, for every real value, max |x| and min x (`RangeMeter`). The quantizer uses them for the
 payload scales of real tensors that cross onto cores (graded spikes) and to size each neuron
 group's membrane unit so that no state register overflows on those inputs.
 
@@ -19,7 +19,7 @@ from collections.abc import Mapping, Sequence
 import torch
 
 from sad_deploy.hwprofile import HardwareProfile
-from sad_deploy.interpret import interpret
+from sad_deploy.interpret import evaluate, to_held
 from sad_deploy.ir.graph import Graph
 from sad_deploy.ir.tensor import Array
 from sad_deploy.partition import NeuronGroup, find_groups
@@ -27,24 +27,48 @@ from sad_deploy.passes import fold_batchnorm
 from sad_deploy.quant.qspec import CalibrationStats
 
 
+class RangeMeter:
+    """Running max |x| and min x of every real value of a graph, fed one value at a time.
+
+    The interpreter's values stream past (`interpret.evaluate`), so calibration keeps two
+    floats per value instead of every tensor (official SAD: tens of GB with ``record="all"``).
+    """
+
+    def __init__(self, graph: Graph) -> None:
+        self.graph = graph
+        self.absmax: dict[str, float] = {}
+        self.minimum: dict[str, float] = {}
+        self.samples = 0
+
+    def see(self, name: str, value: torch.Tensor) -> None:
+        """Take value ``name`` into the ranges (spike, integer and empty values are skipped)."""
+        if not value.is_floating_point() or value.numel() == 0:
+            return
+        if self.graph.meta(name).kind != "real":
+            return
+        a, m = float(value.abs().max()), float(value.min())
+        self.absmax[name] = max(self.absmax.get(name, 0.0), a)
+        self.minimum[name] = min(self.minimum.get(name, m), m)
+
+    def run(self, inputs: Mapping[str, Array]) -> None:
+        """Interpret the graph on one input dict, seeing its inputs and every node's value."""
+        for i in self.graph.inputs:
+            self.see(i.name, to_held(inputs[i.name], i.meta, f"input %{i.name}"))
+        for node, _, out in evaluate(self.graph, inputs):
+            self.see(node.name, out)
+        self.samples += 1
+
+    def stats(self) -> CalibrationStats:
+        """The ranges seen so far."""
+        return CalibrationStats(dict(self.absmax), dict(self.minimum), self.samples)
+
+
 def calibrate_graph(graph: Graph, inputs: Sequence[Mapping[str, Array]]) -> CalibrationStats:
     """Max |x| and min x of every real value of ``fold_batchnorm(graph)`` over ``inputs``."""
-    folded = fold_batchnorm(graph)
-    absmax: dict[str, float] = {}
-    minimum: dict[str, float] = {}
+    meter = RangeMeter(fold_batchnorm(graph))
     for sample in inputs:
-        result = interpret(folded, sample, record="all")
-        for key, value in result.items():
-            if not key.startswith("%") or not value.is_floating_point() or value.numel() == 0:
-                continue
-            name = key[1:]
-            if folded.meta(name).kind != "real":
-                continue
-            a, m = float(value.abs().max()), float(value.min())
-            absmax[name] = max(absmax.get(name, 0.0), a)
-            minimum[name] = min(minimum.get(name, m), m)
-        del result
-    return CalibrationStats(absmax, minimum, len(inputs))
+        meter.run(sample)
+    return meter.stats()
 
 
 def split_groups(
