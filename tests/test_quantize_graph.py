@@ -304,3 +304,24 @@ def test_tiny_on_loihi2_meets_the_agreement_target(
     report = quantization_report(q, graph, sample)
     assert report.min_spike_agreement >= 0.99
     assert report.trajectory_l2_m is not None and report.trajectory_l2_m < 0.1
+
+
+def test_streamed_report_equals_the_recorded_comparison() -> None:
+    # 4-bit weights make spikes differ, so the mismatch fractions are not all 0.
+    from sad_deploy.ir import LIF, Heaviside
+    from sad_deploy.passes import fold_batchnorm
+    from sad_deploy.quantize import QuantOptions, run_quantized
+
+    graph = spiking_graph("real")
+    x = inputs(graph, 3)
+    q = quantize_graph(graph, load_profile("loihi2"), [x], QuantOptions(weight_bits=4))
+    report = quantization_report(q, graph, x)
+    folded = fold_batchnorm(graph)
+    neurons = [n.name for n in folded.nodes if isinstance(n.op, LIF | Heaviside)]
+    want, got = interpret(folded, x, record=neurons), run_quantized(q, x, record=neurons)
+    seen = 0
+    for name in neurons:
+        a, b = want[f"%{name}"], got.outputs[f"%{name}"]
+        assert report.layer(name).spike_mismatch == float((a != b).double().mean()), name
+        seen += report.layer(name).spike_mismatch > 0
+    assert seen > 0 and report.min_spike_agreement < 1.0

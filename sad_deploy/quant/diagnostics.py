@@ -4,7 +4,7 @@ Per core layer: weight rounding error (synapses), overflow counts (neurons), bou
 saturations, and for every neuron node the fraction of spikes that differ from the float run.
 Effect on outputs: segmentation IoU of the two argmax maps (vehicle class 1, over all frames)
 and the planned trajectory's largest per-point L2 difference in metres. The float side is
-``interpret(fold_batchnorm(float_graph))`` (BN folding changes nothing but float rounding).
+``fold_batchnorm(float_graph)`` interpreted (BN folding changes nothing but float rounding).
 """
 
 from __future__ import annotations
@@ -12,9 +12,10 @@ from __future__ import annotations
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass
 
+import numpy as np
 import torch
 
-from sad_deploy.interpret import interpret
+from sad_deploy.interpret import evaluate, from_held
 from sad_deploy.ir import LIF, Graph, Heaviside
 from sad_deploy.ir.tensor import Array
 from sad_deploy.passes import fold_batchnorm
@@ -94,43 +95,99 @@ def _layer(
     return LayerReport(node, kind, spec is not None, **common)  # type: ignore[arg-type]
 
 
+class _FloatSpikes:
+    """The float run's neuron outputs, kept as packed bits (spikes are 0/1), and its outputs."""
+
+    def __init__(self, folded: Graph, inputs: Mapping[str, Array], neurons: set[str]) -> None:
+        self.bits: dict[str, tuple[np.ndarray, torch.Size]] = {}
+        self.other: dict[str, torch.Tensor] = {}  # a neuron output that is not 0/1
+        bound = {v: k for k, v in folded.outputs.items() if k in _OUTPUTS}
+        self.outputs: dict[str, torch.Tensor] = {}
+        for node, _, out in evaluate(folded, inputs):
+            if node.name in neurons:
+                if bool(((out == 0) | (out == 1)).all()):
+                    flat = (out != 0).reshape(-1).numpy()
+                    self.bits[node.name] = (np.packbits(flat), out.shape)
+                else:
+                    self.other[node.name] = out.clone()
+            if node.name in bound:
+                self.outputs[bound[node.name]] = out
+
+    def mismatch(self, name: str, got: torch.Tensor) -> float:
+        """Fraction of the elements of neuron ``name`` where ``got`` differs from the float run."""
+        if name in self.other:
+            want = self.other[name]
+            return float((want != got).double().mean()) if want.numel() else 0.0
+        packed, shape = self.bits[name]
+        if got.shape != shape:
+            raise ValueError(f"{name}: float run {list(shape)}, quantized {list(got.shape)}")
+        n = got.numel()
+        if n == 0:
+            return 0.0
+        expect = np.unpackbits(packed, count=n).astype(bool)
+        have = got.reshape(-1).numpy()
+        wrong = np.count_nonzero(expect != (have != 0)) + np.count_nonzero(
+            (have != 0) & (have != 1)
+        )
+        return float(wrong) / n
+
+
+_OUTPUTS = ("segmentation", "final_traj")
+"""Output keys whose float and quantized values the report compares."""
+
+
 def quantization_report(
     qgraph: QuantizedGraph, float_graph: Graph, inputs: Mapping[str, Array]
 ) -> QuantReport:
-    """Compare ``run_quantized(qgraph)`` with the float graph on one input dict."""
+    """Compare ``run_quantized(qgraph)`` with the float graph on one input dict.
+
+    Both runs stream: the float run keeps its neuron spikes as packed bits, and the quantized
+    run is compared with them node by node, so no run records every value.
+    """
     folded = fold_batchnorm(float_graph)
-    neurons = [n.name for n in folded.nodes if isinstance(n.op, LIF | Heaviside)]
-    ref = interpret(folded, inputs, record=neurons)
-    run = run_quantized(qgraph, inputs, record=neurons)
-    got, sat, ovf = run.outputs, run.saturations, run.overflows
     present = {n.name for n in qgraph.graph.nodes}
+    neurons = {n.name for n in folded.nodes if isinstance(n.op, LIF | Heaviside)} & present
+    ref = _FloatSpikes(folded, inputs, neurons)
+    mismatches: dict[str, float] = {}
+
+    def observe(name: str, value: torch.Tensor) -> None:
+        mismatches[name] = ref.mismatch(name, value)
+
+    run = run_quantized(qgraph, inputs, observe=observe, watch=neurons)
+    got, sat, ovf = run.outputs, run.saturations, run.overflows
     layers = []
     worst = 1.0
     for node in folded.nodes:
         name = node.name
-        is_neuron = name in neurons
-        if not is_neuron and name not in qgraph.specs:
+        if (name not in neurons and name not in qgraph.specs) or name not in present:
             continue
-        if name not in present:
-            continue
-        mismatch = None
-        if is_neuron:
-            a, b = ref[f"%{name}"], got[f"%{name}"]
-            mismatch = float((a != b).double().mean()) if a.numel() else 0.0
+        mismatch = mismatches.get(name) if name in neurons else None
+        if mismatch is not None:
             worst = min(worst, 1.0 - mismatch)
         counts = ovf.get(name)
         pair = (counts.current, counts.voltage) if counts is not None else (0, 0)
         layers.append(_layer(qgraph, name, mismatch, sat, pair))
-    iou = None
+    return QuantReport(
+        qgraph.profile, tuple(layers), *_output_effects(ref.outputs, got, folded), worst,
+        tuple(qgraph.notes) + tuple(
+            f"host group {g}: real input on a chip without graded spikes"
+            for g in qgraph.host_groups
+        ),
+    )  # fmt: skip
+
+
+def _output_effects(
+    ref: Mapping[str, torch.Tensor], got: Mapping[str, torch.Tensor], graph: Graph
+) -> tuple[float | None, float | None]:
+    """(segmentation IoU, plan L2 in m) of the quantized outputs against the float ones."""
+    iou = l2 = None
     if "segmentation" in ref and "segmentation" in got:
-        iou = _iou(ref["segmentation"].argmax(2), got["segmentation"].argmax(2))
-    l2 = None
+        want = from_held(ref["segmentation"], graph.meta(graph.outputs["segmentation"]))
+        iou = _iou(want.argmax(2), got["segmentation"].argmax(2))
     if "final_traj" in ref and "final_traj" in got:
-        l2 = float((ref["final_traj"] - got["final_traj"]).double().norm(dim=-1).max())
-    notes = tuple(qgraph.notes) + tuple(
-        f"host group {g}: real input on a chip without graded spikes" for g in qgraph.host_groups
-    )
-    return QuantReport(qgraph.profile, tuple(layers), iou, l2, worst, notes)
+        want = from_held(ref["final_traj"], graph.meta(graph.outputs["final_traj"]))
+        l2 = float((want - got["final_traj"]).double().norm(dim=-1).max())
+    return iou, l2
 
 
 __all__ = ["LayerReport", "QuantReport", "quantization_report"]

@@ -12,7 +12,7 @@ A core value read by a host node: spikes cast to that value's IR dtype; a real c
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Collection, Mapping
 from dataclasses import dataclass
 from types import MappingProxyType
 
@@ -21,6 +21,7 @@ import torch
 from sad_deploy.errors import ExecutionError
 from sad_deploy.interpret import (
     Record,
+    evaluate,
     from_held,
     interpret,
     last_reads,
@@ -207,11 +208,24 @@ class _Runner:
 
 
 def run_quantized(
-    qgraph: QuantizedGraph, inputs: Mapping[str, Array], record: Record = ()
+    qgraph: QuantizedGraph,
+    inputs: Mapping[str, Array],
+    record: Record = (),
+    observe: Callable[[str, torch.Tensor], None] | None = None,
+    watch: Collection[str] = (),
 ) -> QuantizedRun:
-    """Run ``qgraph`` on ``inputs``: integers on cores, floats on the host (module docstring)."""
+    """Run ``qgraph`` on ``inputs``: integers on cores, floats on the host (module docstring).
+
+    ``observe(name, value)`` sees the held float view (``(T, *shape)``) of every node in
+    ``watch`` as it is made, for comparisons that must not record every value (official SAD:
+    ~9 GB of spikes).
+    """
+    watched = set(watch) if observe is not None else set()
     graph = qgraph.graph
     if qgraph.is_identity:
+        for node, _, out in evaluate(graph, inputs) if watched else ():
+            if node.name in watched:
+                observe(node.name, out)  # type: ignore[misc]
         return QuantizedRun(interpret(graph, inputs, record=record), {}, {}, {})
     missing = [i.name for i in graph.inputs if i.name not in inputs]
     extra = sorted(set(inputs) - {i.name for i in graph.inputs})
@@ -226,6 +240,8 @@ def run_quantized(
     with torch.no_grad():
         for index, node in enumerate(graph.nodes):
             (r.core if node.name in qgraph.specs else r.host)(node)
+            if node.name in watched:
+                observe(node.name, r.real(node.name))  # type: ignore[misc]
             for name in drops.get(index, ()):
                 r.drop(name)
     outputs = {k: from_held(r.real(v), graph.meta(v)) for k, v in graph.outputs.items()}
