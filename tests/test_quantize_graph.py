@@ -325,3 +325,13 @@ def test_streamed_report_equals_the_recorded_comparison() -> None:
         assert report.layer(name).spike_mismatch == float((a != b).double().mean()), name
         seen += report.layer(name).spike_mismatch > 0
     assert seen > 0 and report.min_spike_agreement < 1.0
+
+
+def test_the_compile_calibration_run_measures_the_quantizer_ranges() -> None:
+    from sad_deploy.passes import fold_batchnorm
+    from sad_deploy.pipeline.inputs import calibrate
+
+    graph = spiking_graph("real")
+    x = inputs(graph, 2)
+    ranges = calibrate(fold_batchnorm(graph), x).ranges
+    assert ranges == calibrate_graph(graph, [x]) and ranges.absmax["x"] > 0
