@@ -46,8 +46,25 @@ def handles_errors(fn: F) -> F:
             message = str(err).replace("\n", " ")
             print(f"error: {message}", file=sys.stderr)
             raise typer.Exit(2) from None
+        except (MemoryError, RuntimeError) as err:
+            if not _out_of_memory(err):
+                raise
+            print(f"error: out of memory ({_first_line(err)}); this machine has too little RAM "
+                  "for the model at this size: use a smaller config or a larger machine",
+                  file=sys.stderr)  # fmt: skip
+            raise typer.Exit(3) from None
 
     return wrapper  # type: ignore[return-value]
+
+
+def _out_of_memory(err: BaseException) -> bool:
+    """Whether ``err`` is an allocation failure (Python's or torch's allocator)."""
+    return isinstance(err, MemoryError) or "can't allocate memory" in str(err)
+
+
+def _first_line(err: BaseException) -> str:
+    text = str(err).strip().splitlines()
+    return text[0][:200] if text else type(err).__name__
 
 
 ModelArg = Annotated[

@@ -243,3 +243,18 @@ def test_partition_error_exits_2_with_its_message(tmp_path: Path) -> None:
     errors = [ln for ln in result.output.splitlines() if ln.startswith("error: ")]
     assert len(errors) == 1 and "chip" in errors[0], result.output
     assert not out.exists()
+
+
+def test_out_of_memory_prints_one_line_and_exits_3(monkeypatch: pytest.MonkeyPatch) -> None:
+    import sad_deploy.pipeline as pipeline
+
+    def oom(*args: object, **kwargs: object) -> None:
+        raise RuntimeError(
+            "[enforce fail at alloc_cpu.cpp:127] err == 0. DefaultCPUAllocator: can't allocate "
+            "memory: you tried to allocate 26754416640 bytes. Error code 12"
+        )
+
+    monkeypatch.setattr(pipeline, "compile_to", oom)  # the CLI imports it when it runs
+    result = runner.invoke(app, ["compile", "--out", "unused"])
+    assert result.exit_code == 3
+    assert "error: out of memory" in result.output and "Traceback" not in result.output

@@ -285,3 +285,18 @@ def test_invalid_numerics_raise_profile_error() -> None:
     with pytest.raises(ProfileError, match="voltage_overflow"):
         IntNumerics(voltage_overflow="clip")  # type: ignore[arg-type]
     assert loihi(2).graded_spike_bits == 24 and loihi().weight_max == 255
+
+
+@pytest.mark.parametrize("method", ["float64", "int64"])
+def test_int_conv2d_in_batch_slices_equals_one_pass(
+    method: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import sad_deploy.quant.intops as intops
+
+    g = torch.Generator().manual_seed(3)
+    x = torch.randint(-50, 50, (7, 4, 9, 11), generator=g)
+    w = torch.randint(-9, 9, (6, 2, 3, 3), generator=g)
+    whole = int_conv2d(x, w, 2, 1, 1, 2, method=method)  # type: ignore[arg-type]
+    monkeypatch.setattr(intops, "CONV_SLICE_BYTES", 1)  # one sample per slice
+    sliced = int_conv2d(x, w, 2, 1, 1, 2, method=method)  # type: ignore[arg-type]
+    assert torch.equal(sliced, whole) and whole.shape == (7, 6, 5, 6)

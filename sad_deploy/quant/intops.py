@@ -19,7 +19,7 @@ B >= 2^63 cannot be represented and raises.
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Literal
+from typing import Any, Literal
 
 import torch
 import torch.nn.functional as F
@@ -131,17 +131,48 @@ def int_conv2d(
     groups: int = 1,
     method: KernelMethod = "auto",
 ) -> torch.Tensor:
-    """Exact 2-D cross-correlation (torch's conv2d semantics, zero padding) on int64 NCHW."""
+    """Exact 2-D cross-correlation (torch's conv2d semantics, zero padding) on int64 NCHW.
+
+    The batch runs in slices whose im2col buffer stays under ``CONV_SLICE_BYTES``: both paths
+    lower to im2col, which for a whole official-size batch would take tens of GB. Samples are
+    independent, so slicing changes no value.
+    """
     _require_int64(x, "int_conv2d input")
     _require_int64(w, "int_conv2d weight")
     fan_in = w.shape[1] * w.shape[2] * w.shape[3]
     path = _pick_method(fan_in_bound(x, w, fan_in), method, "int_conv2d")
+    args = (stride, padding, dilation, groups)
+    per_sample = 8 * fan_in * _out_pixels(x, w, stride, padding, dilation) * max(groups, 1)
+    size = max(1, CONV_SLICE_BYTES // max(per_sample, 1))
+    return torch.cat([_conv_slice(part, w, args, path) for part in x.split(size)])
+
+
+CONV_SLICE_BYTES = 1 << 30
+"""Largest im2col buffer one slice of `int_conv2d` may allocate."""
+
+
+def _out_pixels(
+    x: torch.Tensor,
+    w: torch.Tensor,
+    stride: int | tuple[int, int],
+    padding: int | tuple[int, int],
+    dilation: int | tuple[int, int],
+) -> int:
+    (sh, sw), (ph, pw), (dh, dw) = _pair(stride), _pair(padding), _pair(dilation)
+    h = (x.shape[2] + 2 * ph - dh * (w.shape[2] - 1) - 1) // sh + 1
+    v = (x.shape[3] + 2 * pw - dw * (w.shape[3] - 1) - 1) // sw + 1
+    return max(h, 0) * max(v, 0)
+
+
+def _conv_slice(
+    x: torch.Tensor, w: torch.Tensor, args: tuple[Any, Any, Any, int], path: str
+) -> torch.Tensor:
     if path == "float64":
         # cuDNN may pick FFT/Winograd algorithms, which are not exact; the native path is GEMM
         with torch.backends.cudnn.flags(enabled=False):
-            y = F.conv2d(x.double(), w.double(), None, stride, padding, dilation, groups)
+            y = F.conv2d(x.double(), w.double(), None, *args)
         return torch.round(y).long()
-    return _conv2d_unfold(x, w, stride, padding, dilation, groups)
+    return _conv2d_unfold(x, w, *args)
 
 
 def _pair(v: int | tuple[int, int]) -> tuple[int, int]:
