@@ -15,7 +15,7 @@ import torch
 
 from sad_deploy.data.synthetic import Sample, collate
 from sad_deploy.errors import DataError
-from sad_deploy.interpret import evaluate, from_held, to_held
+from sad_deploy.interpret import evaluate, from_held
 from sad_deploy.ir import Graph, NeuronOp, SynapseOp
 from sad_deploy.quant.graph_calib import RangeMeter
 from sad_deploy.quant.qspec import CalibrationStats
@@ -92,8 +92,7 @@ def calibrate(graph: Graph, inputs: Mapping[str, torch.Tensor]) -> Calibration:
     in_rates: dict[str, float] = {}
     fire: dict[str, float] = {}
     meter = RangeMeter(graph)
-    for i in graph.inputs:
-        meter.see(i.name, to_held(inputs[i.name], i.meta, f"input %{i.name}"))
+    meter.see_inputs(inputs)
     for node, ins, out in evaluate(graph, inputs):
         if isinstance(node.op, SynapseOp):
             x = ins[0]
@@ -103,5 +102,4 @@ def calibrate(graph: Graph, inputs: Mapping[str, torch.Tensor]) -> Calibration:
         meter.see(node.name, out)
         if node.name in bound:
             held[node.name] = out
-    meter.samples = 1
     return Calibration(graph_outputs(graph, held, inputs), in_rates, fire, meter.stats())

@@ -50,13 +50,17 @@ class RangeMeter:
         self.absmax[name] = max(self.absmax.get(name, 0.0), a)
         self.minimum[name] = min(self.minimum.get(name, m), m)
 
-    def run(self, inputs: Mapping[str, Array]) -> None:
-        """Interpret the graph on one input dict, seeing its inputs and every node's value."""
+    def see_inputs(self, inputs: Mapping[str, Array]) -> None:
+        """Take the graph inputs of one sample into the ranges, and count the sample."""
         for i in self.graph.inputs:
             self.see(i.name, to_held(inputs[i.name], i.meta, f"input %{i.name}"))
+        self.samples += 1
+
+    def run(self, inputs: Mapping[str, Array]) -> None:
+        """Interpret the graph on one input dict, seeing its inputs and every node's value."""
+        self.see_inputs(inputs)
         for node, _, out in evaluate(self.graph, inputs):
             self.see(node.name, out)
-        self.samples += 1
 
     def stats(self) -> CalibrationStats:
         """The ranges seen so far."""
