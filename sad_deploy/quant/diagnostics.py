@@ -15,6 +15,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 import torch
 
+from sad_deploy.errors import ExecutionError
 from sad_deploy.interpret import evaluate, from_held
 from sad_deploy.ir import LIF, Graph, Heaviside
 from sad_deploy.ir.tensor import Array
@@ -120,15 +121,17 @@ class _FloatSpikes:
             return float((want != got).double().mean()) if want.numel() else 0.0
         packed, shape = self.bits[name]
         if got.shape != shape:
-            raise ValueError(f"{name}: float run {list(shape)}, quantized {list(got.shape)}")
+            raise ExecutionError(
+                f"{name}: the float run held {list(shape)} but the quantized run "
+                f"{list(got.shape)}; the quantized graph does not match the float one"
+            )
         n = got.numel()
         if n == 0:
             return 0.0
         expect = np.unpackbits(packed, count=n).astype(bool)
         have = got.reshape(-1).numpy()
-        wrong = np.count_nonzero(expect != (have != 0)) + np.count_nonzero(
-            (have != 0) & (have != 1)
-        )
+        fired = have != 0
+        wrong = np.count_nonzero(expect != fired) + np.count_nonzero(fired & (have != 1))
         return float(wrong) / n
 
 
