@@ -68,12 +68,5 @@ class CoreSteps:
             return OpCounts()
         return OpCounts(**dict(zip(FIELD_NAMES, (int(v) for v in sums), strict=True)))
 
-    def at_step(self, values: np.ndarray, s: int) -> np.ndarray:
-        """A per-cell float array spread over all cores at step ``s`` (idle cores: 0)."""
-        out = np.zeros(len(self.cores), dtype=np.float64)
-        mask = self.step == s
-        out[self.core_index[mask]] = values[mask]
-        return out
-
 
 __all__ = ["CoreSteps"]
