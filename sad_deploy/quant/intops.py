@@ -142,7 +142,8 @@ def int_conv2d(
     fan_in = w.shape[1] * w.shape[2] * w.shape[3]
     path = _pick_method(fan_in_bound(x, w, fan_in), method, "int_conv2d")
     args = (stride, padding, dilation, groups)
-    per_sample = 8 * fan_in * _out_pixels(x, w, stride, padding, dilation) * max(groups, 1)
+    oh, ow = _out_size(x, w, stride, padding, dilation)
+    per_sample = 8 * fan_in * max(oh, 0) * max(ow, 0) * max(groups, 1)
     size = max(1, CONV_SLICE_BYTES // max(per_sample, 1))
     return torch.cat([_conv_slice(part, w, args, path) for part in x.split(size)])
 
@@ -151,17 +152,18 @@ CONV_SLICE_BYTES = 1 << 30
 """Largest im2col buffer one slice of `int_conv2d` may allocate."""
 
 
-def _out_pixels(
+def _out_size(
     x: torch.Tensor,
     w: torch.Tensor,
     stride: int | tuple[int, int],
     padding: int | tuple[int, int],
     dilation: int | tuple[int, int],
-) -> int:
+) -> tuple[int, int]:
+    """(height, width) of the conv output (torch's formula)."""
     (sh, sw), (ph, pw), (dh, dw) = _pair(stride), _pair(padding), _pair(dilation)
     h = (x.shape[2] + 2 * ph - dh * (w.shape[2] - 1) - 1) // sh + 1
     v = (x.shape[3] + 2 * pw - dw * (w.shape[3] - 1) - 1) // sw + 1
-    return max(h, 0) * max(v, 0)
+    return h, v
 
 
 def _conv_slice(
@@ -189,11 +191,10 @@ def _conv2d_unfold(
     groups: int,
 ) -> torch.Tensor:
     """int64 convolution via im2col and integer matmul (exact below 2^63)."""
-    n, _, h, wd = x.shape
+    n = x.shape[0]
     o, cg, kh, kw = w.shape
     (sh, sw), (ph, pw), (dh, dw) = _pair(stride), _pair(padding), _pair(dilation)
-    oh = (h + 2 * ph - dh * (kh - 1) - 1) // sh + 1
-    ow = (wd + 2 * pw - dw * (kw - 1) - 1) // sw + 1
+    oh, ow = _out_size(x, w, stride, padding, dilation)
     xp = F.pad(x, (pw, pw, ph, ph))
     # unfold by strided views: F.unfold has no int64 kernel
     cols = xp.unfold(2, dh * (kh - 1) + 1, sh).unfold(3, dw * (kw - 1) + 1, sw)
