@@ -2,6 +2,14 @@
 
 Every stage is fed the stored input of the official run and must reproduce the stored output
 bitwise; the end-to-end forward must reproduce every layer's spikes (by hash) and every output.
+
+One value depends on the machine's BLAS, not on our code: the present-distribution head's
+small convolutions run through MKL's sgemm, whose kernel choice (and so its rounding) depends
+on the CPU. Where sgemm rounds as on the reference machine, the head is bitwise too; elsewhere
+(seen on an AMD EPYC) it is at most ``HEAD_ULPS`` ulps of its largest value off, and SAD's
+spiking layers amplify that chaotically. So the head is held to ``HEAD_ULPS`` ulps, and the
+end-to-end run pins the head's output to the stored one (a no-op where it is bitwise already):
+every other layer of the forward must then match bitwise.
 """
 
 from __future__ import annotations
@@ -30,9 +38,36 @@ def model(shared_dir: Path) -> SAD:
     return m
 
 
+HEAD_ULPS = 2
+"""Largest distance of the distribution head's output from the stored one (``_ulps``)."""
+
+
 def _exact(a: torch.Tensor, b: torch.Tensor) -> None:
     assert a.shape == b.shape
     assert torch.equal(a, b), f"max |diff| {(a - b).abs().max().item():.3g}"
+
+
+def _ulps(a: torch.Tensor, b: torch.Tensor) -> float:
+    """max |a - b| in float32 ulps of max |b|: a sum's rounding scales with its largest terms."""
+    assert a.shape == b.shape and a.dtype == b.dtype == torch.float32
+    _, exponent = torch.frexp(b.abs().max())
+    ulp = torch.finfo(torch.float32).eps * 2.0 ** (int(exponent) - 1)
+    return float((a - b).abs().max()) / ulp
+
+
+class _PinnedHead:
+    """Replaces the distribution head's output with the stored one while active."""
+
+    def __init__(self, model: SAD, stored: torch.Tensor) -> None:
+        self.stored, self.ulps = stored, -1.0
+        self._handle = model.present_distribution.register_forward_hook(self._pin)
+
+    def _pin(self, _m: torch.nn.Module, _inp: object, out: torch.Tensor) -> torch.Tensor:
+        self.ulps = _ulps(out, self.stored)
+        return self.stored.clone()
+
+    def close(self) -> None:
+        self._handle.remove()
 
 
 def test_geometry_buffers_match_the_official_model(model: SAD, bundle: Bundle) -> None:
@@ -62,13 +97,16 @@ def test_lift_splat_and_egomotion_stage(model: SAD, bundle: Bundle) -> None:
 def test_distribution_dual_pathway_trunk_and_decoder_stages(model: SAD, bundle: Bundle) -> None:
     states = bundle.t("bev_states")
     reset_neurons(model)
-    latent = model.present_distribution.sample(states[:, 2:3].contiguous())
-    _exact(latent.mu_log_sigma, bundle.t("present_mu_log_sigma"))
-    dual = model.future_prediction.dual_lif(latent.sample, states)
-    _exact(dual, bundle.t("dual_states").float())
-    trunk = model.future_prediction.trunk(torch.cat([states, dual], dim=1))
-    _exact(trunk, bundle.t("trunk_out"))
-    out = model.decoder(trunk)
+    head = model.present_distribution
+    stored = bundle.t("present_mu_log_sigma")
+    assert _ulps(head.sample(states[:, 2:3].contiguous()).mu_log_sigma, stored) <= HEAD_ULPS
+    mu, _ = head.split(stored)
+    latent = mu.view(*mu.shape, 1, 1).expand(*mu.shape, *states.shape[-2:])
+    reset_neurons(model)
+    _exact(model.future_prediction.dual_lif(latent, states), bundle.t("dual_states").float())
+    dual = bundle.t("dual_states").float()
+    _exact(model.future_prediction.trunk(torch.cat([states, dual], dim=1)), bundle.t("trunk_out"))
+    out = model.decoder(bundle.t("trunk_out"))
     for key in ("segmentation", "pedestrian", "hdmap", "costvolume"):
         _exact(out[key], bundle.t(f"out_{key}"))  # type: ignore[arg-type]
 
@@ -76,6 +114,7 @@ def test_distribution_dual_pathway_trunk_and_decoder_stages(model: SAD, bundle: 
 @torch.no_grad()
 def test_end_to_end_forward_matches_every_spike_and_output(model: SAD, bundle: Bundle) -> None:
     recorder = SpikeRecorder(model)
+    pinned = _PinnedHead(model, bundle.t("present_mu_log_sigma"))
     try:
         out = model(
             bundle.t("in_image_f16").float(),
@@ -85,6 +124,8 @@ def test_end_to_end_forward_matches_every_spike_and_output(model: SAD, bundle: B
         )
     finally:
         recorder.close()
+        pinned.close()
+    assert 0 <= pinned.ulps <= HEAD_ULPS
     assert recorder.binary
     expected = bundle.stats["spike_sha256_per_call"]
     # In eval the encoder's first stage (downsample1_1, ConvBlock1_1) runs two images at a time
