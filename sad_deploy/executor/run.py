@@ -8,7 +8,7 @@ their last reader. Outputs use the interpreter's layout and keys (``interpret``)
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Collection, Mapping
 from dataclasses import dataclass, field
 from types import MappingProxyType
 
@@ -143,12 +143,17 @@ class _Boundary:
             self.ctx.acc.add(at, HOST, start + t, counts)
 
 
+Observe = Callable[[str, torch.Tensor], None]
+"""Sees a watched node's float view (held layout, ``(T, *shape)``) as it is made."""
+
+
 def _execute(
     ctx: Context, boundary: _Boundary, ints: IntegerValues | None, values: dict[str, torch.Tensor],
-    drops: Mapping[int, list[str]],
+    drops: Mapping[int, list[str]], watch: tuple[Observe | None, Collection[str]],
 ) -> None:  # fmt: skip
     """Every node in order: integers for quantized core nodes, floats elsewhere."""
     graph = ctx.graph
+    observe, watched = watch
     for index, node in enumerate(graph.nodes):
         ins = tuple(values[v] for v in node.inputs)
         reader = ctx.sites.side(node.name)
@@ -161,6 +166,9 @@ def _execute(
                 ins = host_inputs(ctx, ints, node, ins)
             values[node.name] = HANDLERS.get(type(node.op), generic)(ctx, node, ins)
         ctx.note_fresh(node, values[node.name], ins)
+        if observe is not None and node.name in watched:
+            out = values[node.name]
+            observe(node.name, out if ints is None else ints.real(ctx, node.name, out))
         for name in drops.get(index, ()):
             values.pop(name, None)
     for value in dict.fromkeys(graph.outputs.values()):
@@ -191,6 +199,8 @@ def run(
     *,
     profile: HardwareProfile | None = None,
     state: NeuronState | None = None,
+    observe: Observe | None = None,
+    watch: Collection[str] = (),
 ) -> RunResult:
     """Run ``graph`` on ``inputs``, counting per node, core and global time step.
 
@@ -204,6 +214,8 @@ def run(
         record: value names (or "all") returned as ``"%name"`` besides the outputs.
         profile: the placement's hardware profile (default: loaded by the placement's name).
         state: initial membranes of LIF nodes without a ``v0`` input (default: reset).
+        observe: called with (name, float view) of every node in ``watch`` as it is made,
+            for comparisons that must not record every value (official SAD: ~9 GB of spikes).
 
     Raises:
         ExecutionError: bad inputs, backend or record names; a kernel failure.
@@ -228,7 +240,7 @@ def run(
         i.name: to_held(inputs[i.name], i.meta, f"graph input %{i.name}") for i in graph.inputs
     }
     with torch.no_grad():
-        _execute(ctx, boundary, ints, values, drops)
+        _execute(ctx, boundary, ints, values, drops, (observe, set(watch)))
     outputs = _outputs(ctx, ints, values, recorded)
     return RunResult(
         outputs=MappingProxyType(outputs),

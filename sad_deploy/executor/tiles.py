@@ -204,31 +204,62 @@ def _unit(src: SliceTable, dst: SliceTable, coords: list[np.ndarray], axes: list
     return _Unit(tuple(js), keep), src.cores[s_flat[keep]], d_core[keep]
 
 
+def _union(reads: list[np.ndarray], numel: int) -> np.ndarray:
+    """Sorted union of sorted, duplicate-free flat index sets over ``numel`` elements."""
+    if len(reads) == 1:
+        return reads[0]
+    if sum(len(r) for r in reads) * 8 < numel:  # small sets: a sort beats a full-size mask
+        return np.unique(np.concatenate(reads))
+    mask = np.zeros(numel, dtype=bool)
+    for r in reads:
+        mask[r] = True
+    return np.flatnonzero(mask)
+
+
+def _explicit_reads(dests: Dests, masks: list[list[list[np.ndarray]]],
+                    explicit: np.ndarray) -> dict[int, list[np.ndarray]]:  # fmt: skip
+    """Explicit core -> the flat element sets its reading tiles and core terms read."""
+    reads: dict[int, list[np.ndarray]] = {}
+    for (table, _), per_term in zip(dests, masks, strict=True):
+        for flat in np.flatnonzero(np.isin(table.cores, explicit)).tolist():
+            box = np.unravel_index(flat, table.grid)
+            held = reads.setdefault(int(table.cores[flat]), [])
+            held += [flat_product([axes[a][int(box[a])] for a in range(4)]) for axes in per_term]
+    return reads
+
+
 def _explicit_pairs(
     src: SliceTable, coords: list[np.ndarray], dests: Dests,
     masks: list[list[list[np.ndarray]]], explicit: np.ndarray, shape: tuple[int, ...],
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:  # fmt: skip
-    """(element, entry) pairs of the explicit cores and each entry's (src core, dst core)."""
+    """(element, entry) pairs of the explicit cores and each entry's (src core, dst core).
+
+    One packet per (element, core): each core's reads are united, then its entries are the
+    source tiles of those elements, in (core, source tile) order. Linear in the elements read
+    (official SAD's large layers read tens of millions per core; a global sort took minutes).
+    """
     if not len(explicit):
         return None
     view = _view(shape)
     src_tile = _flat([c.reshape([-1 if b == a else 1 for b in range(4)])
                       for a, c in enumerate(coords)], src.grid).reshape(-1)  # fmt: skip
-    found: list[np.ndarray] = []
-    for (table, _), per_term in zip(dests, masks, strict=True):
-        for flat in np.flatnonzero(np.isin(table.cores, explicit)).tolist():
-            box = np.unravel_index(flat, table.grid)
-            for axes in per_term:
-                idx = flat_product([axes[a][int(box[a])] for a in range(4)])
-                core = np.full_like(idx, int(table.cores[flat]))
-                found.append(np.stack([idx, core], axis=1))
-    pairs = np.concatenate(found) if found else np.zeros((0, 2), np.int64)
-    numel = int(np.prod(view))
-    key = np.unique(pairs[:, 1] * numel + pairs[:, 0])  # one packet per (element, core)
-    elem, core = key % numel, key // numel
-    n_src = len(src.cores)
-    ent, entry = np.unique(core * n_src + src_tile[elem], return_inverse=True)
-    return elem, entry.reshape(-1), src.cores[ent % n_src], ent // n_src
+    numel, n_src = int(np.prod(view)), len(src.cores)
+    elems, entries, s_cores, d_cores = [], [], [], []
+    n_entries = 0
+    for core, reads in sorted(_explicit_reads(dests, masks, explicit).items()):
+        elem = _union(reads, numel)
+        tile = src_tile[elem]
+        hit = np.bincount(tile, minlength=n_src) > 0
+        rank = np.cumsum(hit) - 1
+        elems.append(elem)
+        entries.append(n_entries + rank[tile])
+        s_cores.append(src.cores[np.flatnonzero(hit)])
+        d_cores.append(np.full(int(hit.sum()), core, dtype=np.int64))
+        n_entries += int(hit.sum())
+    if not elems:
+        empty = np.zeros(0, dtype=np.int64)
+        return empty, empty, empty, empty
+    return tuple(np.concatenate(x) for x in (elems, entries, s_cores, d_cores))  # type: ignore[return-value]
 
 
 def part_table(table: SliceTable, part: int) -> SliceTable:

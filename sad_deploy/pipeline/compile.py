@@ -26,11 +26,11 @@ from sad_deploy.denormals import flushed_denormals
 from sad_deploy.errors import SadDeployError
 from sad_deploy.executor import RunResult, run
 from sad_deploy.hwprofile import HardwareProfile, load_profile
-from sad_deploy.ir import Graph
+from sad_deploy.ir import LIF, Graph, Heaviside
 from sad_deploy.partition import Placement, partition
 from sad_deploy.passes import DEFAULT_PIPELINE, pass_name, run_passes
 from sad_deploy.pipeline.estimate import Estimates, estimate_plan, layer_rows
-from sad_deploy.pipeline.inputs import Calibration, calibrate, graph_inputs
+from sad_deploy.pipeline.inputs import Calibration, CalibrationMeter, graph_inputs
 from sad_deploy.pipeline.lower import lower, lowering_names, measure_fold
 from sad_deploy.pipeline.model import (
     ModelSource,
@@ -47,7 +47,8 @@ from sad_deploy.pipeline.sections import (
     placement_section,
     plan_section,
 )
-from sad_deploy.quantize import QuantizedGraph, QuantReport, quantization_report, quantize_graph
+from sad_deploy.quant.diagnostics import FloatReference, QuantizedOutcome, report_from
+from sad_deploy.quantize import QuantizedGraph, QuantReport, quantize_graph
 from sad_deploy.report.model import (
     CompileReport,
     LoweringSection,
@@ -156,26 +157,17 @@ def _quant_summary(rep: QuantReport, qgraph: QuantizedGraph) -> dict[str, float 
     return summary
 
 
-def _quantize(
-    graph: Graph,
-    profile: HardwareProfile,
-    inputs: Mapping[str, torch.Tensor],
-    calib: Calibration,
-    log: StageLog,
-) -> tuple[QuantizedGraph, QuantizationSection]:
-    """Quantize with the calibration run's ranges and compare the integer run with the float."""
-    qgraph = quantize_graph(graph, profile, calib.ranges)
-    rep = quantization_report(qgraph, graph, inputs)
-    log.record(
-        "quantize", "ok", f"{len(qgraph.specs)} core nodes in {type(qgraph.numerics).__name__}"
-    )
-    section = QuantizationSection(
+def _quant_section(
+    qgraph: QuantizedGraph, graph: Graph, ref: FloatReference, got: QuantizedOutcome
+) -> QuantizationSection:
+    """The report's quantization section: the executed (quantized) run against the float one."""
+    rep = report_from(qgraph, graph, ref, got)
+    return QuantizationSection(
         status="ok",
         reason=None,
         summary=_quant_summary(rep, qgraph),
         layer_errors=_layer_errors(rep),
     )
-    return qgraph, section
 
 
 def execute_stage(
@@ -185,13 +177,24 @@ def execute_stage(
     profile: HardwareProfile,
     backend: str,
     log: StageLog,
-) -> RunResult:
-    """Run the executor on the placed (quantized) graph."""
-    result = run(graph, inputs, placement=placement, backend=backend, profile=profile)  # type: ignore[arg-type]
+    ref: FloatReference | None = None,
+) -> tuple[RunResult, QuantizedOutcome]:
+    """Run the executor on the placed (quantized) graph, comparing its neurons with ``ref``."""
+    mismatches: dict[str, float] = {}
+
+    def observe(name: str, value: torch.Tensor) -> None:
+        if ref is not None:
+            mismatches[name] = ref.mismatch(name, value)
+
+    present = {n.name for n in (graph.graph if isinstance(graph, QuantizedGraph) else graph)}
+    watch = () if ref is None else ref.neurons & present
+    result = run(graph, inputs, placement=placement, backend=backend, profile=profile,  # type: ignore[arg-type]
+                 observe=observe, watch=watch)  # fmt: skip
     kind = "integer" if isinstance(graph, QuantizedGraph) and not graph.is_identity else "float"
     steps = result.counts.n_steps
     log.record("execute", "ok", f"{backend} backend, {kind} numerics: {steps} global time steps")
-    return result
+    got = QuantizedOutcome(result.outputs, mismatches, result.saturations, result.overflows)
+    return result, got
 
 
 def _bev_bounds(model: SAD) -> list[list[float]]:
@@ -263,19 +266,21 @@ def compile_model(options: CompileOptions, observer: Observer | None = None) -> 
     with log.stage("passes", "running graph passes"):
         passed = run_passes(traced)
     log.record("passes", "ok", ", ".join(pass_name(p) for p in DEFAULT_PIPELINE))
-    graph, inputs, lowering = _lower(passed, ld, log)
-    with log.stage("calibrate", "calibration run on the scene (reference interpreter)"):
-        calib = calibrate(graph, inputs)
-    log.record("calibrate", "ok", f"firing rates of {len(calib.firing_rates)} neuron nodes")
+    graph, inputs, lowering, calib, ref = _lower(passed, ld, log)
     with log.stage("partition", f"partitioning onto {ld.profile.name}"):
         placement = partition(
             graph, ld.profile, rates=dict(calib.firing_rates), strategy=options.strategy
         )
     log.record("partition", "ok", f"{placement.cores_used} cores on {placement.chips_used} chips")
     with log.stage("quantize", f"quantizing for {ld.profile.name}"):
-        quantized, quant = _quantize(graph, ld.profile, inputs, calib, log)
+        quantized = quantize_graph(graph, ld.profile, calib.ranges)
+    kind = type(quantized.numerics).__name__
+    log.record("quantize", "ok", f"{len(quantized.specs)} core nodes in {kind}")
     with log.stage("execute", f"running the executor ({options.backend})"):
-        result = execute_stage(quantized, inputs, placement, ld.profile, options.backend, log)
+        result, got = execute_stage(
+            quantized, inputs, placement, ld.profile, options.backend, log, ref
+        )
+    quant = _quant_section(quantized, graph, ref, got)
     with log.stage("estimate", "energy and latency"):
         est = estimate_plan(
             graph,
@@ -295,14 +300,25 @@ def compile_model(options: CompileOptions, observer: Observer | None = None) -> 
 
 def _lower(
     passed: Graph, ld: _Loaded, log: StageLog
-) -> tuple[Graph, dict[str, torch.Tensor], LoweringSection]:
-    """The lowered graph, its inputs from the scene, and the lowering's measured effect."""
-    with log.stage("lower", "folding BatchNorm into the convs (float spikes compared)"):
+) -> tuple[Graph, dict[str, torch.Tensor], LoweringSection, Calibration, FloatReference]:
+    """The lowered graph, its inputs from the scene, the lowering's measured effect, and
+    what the lowered (deployed float) graph's run measured: calibration and float reference.
+
+    The two float runs of the fold comparison are the compile's only interpreter runs: the
+    calibration and the quantization report's float reference ride along the folded one.
+    """
+    with log.stage("lower", "folding BatchNorm into the convs; calibration run on the scene"):
         graph = lower(passed)
         inputs = graph_inputs(graph, ld.sample, ld.model.cfg)
-        effect = measure_fold(passed, graph, inputs)
+        meter = CalibrationMeter(graph, inputs)
+        neurons = {n.name for n in graph if isinstance(n.op, LIF | Heaviside)}
+        ref = FloatReference(graph, neurons)
+        effect = measure_fold(passed, graph, inputs, (meter.see, ref.see))
+        calib = meter.result()
     log.record("lower", "ok", f"{', '.join(lowering_names())}: {effect.summary()}")
-    return graph, inputs, lowering_section(effect)
+    rates = len(calib.firing_rates)
+    log.record("calibrate", "ok", f"firing rates of {rates} neuron nodes (the folded float run)")
+    return graph, inputs, lowering_section(effect), calib, ref
 
 
 def _finish(

@@ -8,7 +8,7 @@ needs no more memory than the interpreter itself.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 
 import torch
@@ -16,7 +16,7 @@ import torch
 from sad_deploy.data.synthetic import Sample, collate
 from sad_deploy.errors import DataError
 from sad_deploy.interpret import evaluate, from_held
-from sad_deploy.ir import Graph, NeuronOp, SynapseOp
+from sad_deploy.ir import Graph, NeuronOp, Node, SynapseOp
 from sad_deploy.quant.graph_calib import RangeMeter
 from sad_deploy.quant.qspec import CalibrationStats
 from sad_deploy.sad import SADConfig
@@ -85,21 +85,42 @@ def graph_outputs(
     }
 
 
-def calibrate(graph: Graph, inputs: Mapping[str, torch.Tensor]) -> Calibration:
-    """Interpret ``graph`` on ``inputs``, measuring input and firing rates and value ranges."""
-    bound = set(graph.outputs.values())
-    held: dict[str, torch.Tensor] = {}
-    in_rates: dict[str, float] = {}
-    fire: dict[str, float] = {}
-    meter = RangeMeter(graph)
-    meter.see_inputs(inputs)
-    for node, ins, out in evaluate(graph, inputs):
+NodeObserver = Callable[[Node, Sequence[torch.Tensor], torch.Tensor], None]
+"""Sees (node, held inputs, held output) of a float run, node by node (``evaluate``'s items)."""
+
+
+class CalibrationMeter:
+    """Streams one float run of a graph into a ``Calibration`` (``see`` is a NodeObserver)."""
+
+    def __init__(self, graph: Graph, inputs: Mapping[str, torch.Tensor]) -> None:
+        self.graph, self.inputs = graph, inputs
+        self._bound = set(graph.outputs.values())
+        self._held: dict[str, torch.Tensor] = {}
+        self._in_rates: dict[str, float] = {}
+        self._fire: dict[str, float] = {}
+        self._meter = RangeMeter(graph)
+        self._meter.see_inputs(inputs)
+
+    def see(self, node: Node, ins: Sequence[torch.Tensor], out: torch.Tensor) -> None:
+        """Measure one node's input rate, firing rate and range; keep graph outputs."""
         if isinstance(node.op, SynapseOp):
             x = ins[0]
-            in_rates[node.name] = float((x != 0).sum()) / max(x.numel(), 1)
+            self._in_rates[node.name] = float((x != 0).sum()) / max(x.numel(), 1)
         if isinstance(node.op, NeuronOp) and node.meta.kind == "spike":
-            fire[node.name] = float(out.double().mean()) if out.numel() else 0.0
-        meter.see(node.name, out)
-        if node.name in bound:
-            held[node.name] = out
-    return Calibration(graph_outputs(graph, held, inputs), in_rates, fire, meter.stats())
+            self._fire[node.name] = float(out.double().mean()) if out.numel() else 0.0
+        self._meter.see(node.name, out)
+        if node.name in self._bound:
+            self._held[node.name] = out
+
+    def result(self) -> Calibration:
+        """What the run measured (call after its last node)."""
+        outputs = graph_outputs(self.graph, self._held, self.inputs)
+        return Calibration(outputs, dict(self._in_rates), dict(self._fire), self._meter.stats())
+
+
+def calibrate(graph: Graph, inputs: Mapping[str, torch.Tensor]) -> Calibration:
+    """Interpret ``graph`` on ``inputs``, measuring input and firing rates and value ranges."""
+    meter = CalibrationMeter(graph, inputs)
+    for node, ins, out in evaluate(graph, inputs):
+        meter.see(node, ins, out)
+    return meter.result()

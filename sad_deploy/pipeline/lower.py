@@ -10,7 +10,7 @@ spiking neuron's output is compared (``FoldEffect``, shown in the report's lower
 
 from __future__ import annotations
 
-from collections.abc import Iterator, Mapping
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
 
 import torch
@@ -19,7 +19,7 @@ from sad_deploy.errors import PassError
 from sad_deploy.interpret import compare_outputs
 from sad_deploy.ir import BatchNorm, Graph, NeuronOp
 from sad_deploy.passes import DEPLOY_LOWERING, pass_name, run_passes
-from sad_deploy.pipeline.inputs import evaluate, graph_outputs
+from sad_deploy.pipeline.inputs import NodeObserver, evaluate, graph_outputs
 
 PLAN_KEY = "final_traj"
 
@@ -113,11 +113,14 @@ def _spiking(graph: Graph) -> list[str]:
 
 
 def _spikes(
-    graph: Graph, inputs: Mapping[str, torch.Tensor], held: dict[str, torch.Tensor]
-) -> Iterator[torch.Tensor]:
+    graph: Graph, inputs: Mapping[str, torch.Tensor], held: dict[str, torch.Tensor],
+    observers: Sequence[NodeObserver] = (),
+) -> Iterator[torch.Tensor]:  # fmt: skip
     """Each spiking neuron node's output as it is computed; fills ``held`` with output values."""
     bound = set(graph.outputs.values())
-    for node, _, out in evaluate(graph, inputs):
+    for node, ins, out in evaluate(graph, inputs):
+        for see in observers:
+            see(node, ins, out)
         if node.name in bound:
             held[node.name] = out
         if isinstance(node.op, NeuronOp) and node.meta.kind == "spike":
@@ -128,10 +131,15 @@ def _batchnorms(graph: Graph) -> int:
     return sum(isinstance(n.op, BatchNorm) for n in graph)
 
 
-def measure_fold(unfolded: Graph, folded: Graph, inputs: Mapping[str, torch.Tensor]) -> FoldEffect:
+def measure_fold(
+    unfolded: Graph, folded: Graph, inputs: Mapping[str, torch.Tensor],
+    observers: Sequence[NodeObserver] = (),
+) -> FoldEffect:  # fmt: skip
     """Run both graphs side by side on ``inputs`` and count the spikes the lowering flipped.
 
-    Only the two runs' live values are held at a time (no layer is recorded).
+    Only the two runs' live values are held at a time (no layer is recorded). ``observers``
+    see every node of the folded run, so measurements of the deployed float graph (the
+    compile's calibration) need no run of their own.
 
     Raises:
         PassError: the graphs do not have the same spiking neuron nodes in the same order (a
@@ -146,7 +154,8 @@ def measure_fold(unfolded: Graph, folded: Graph, inputs: Mapping[str, torch.Tens
         )
     held_a: dict[str, torch.Tensor] = {}
     held_b: dict[str, torch.Tensor] = {}
-    pairs = zip(_spikes(unfolded, inputs, held_a), _spikes(folded, inputs, held_b), strict=True)
+    deployed = _spikes(folded, inputs, held_b, observers)
+    pairs = zip(_spikes(unfolded, inputs, held_a), deployed, strict=True)
     layers = tuple(
         LayerFlips(name, a.numel(), int((a != b).sum()))
         for name, (a, b) in zip(names, pairs, strict=True)

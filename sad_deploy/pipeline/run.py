@@ -61,7 +61,7 @@ def run_artifact(
     calib = calibrate(graph, inputs)
     chosen = backend or str(a.manifest.get("backend") or "dense")
     log = StageLog(observer=Silent())
-    run = execute_stage(quantized, inputs, placement, profile, chosen, log)
+    run, _ = execute_stage(quantized, inputs, placement, profile, chosen, log)
     fallback = a.manifest.get("fallback_profile")
     est = estimate_plan(
         graph,

@@ -9,7 +9,7 @@ and the planned trajectory's largest per-point L2 difference in metres. The floa
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -17,9 +17,10 @@ import torch
 
 from sad_deploy.errors import ExecutionError
 from sad_deploy.interpret import evaluate, from_held
-from sad_deploy.ir import LIF, Graph, Heaviside
+from sad_deploy.ir import LIF, Graph, Heaviside, Node
 from sad_deploy.ir.tensor import Array
 from sad_deploy.passes import fold_batchnorm
+from sad_deploy.quant.lif import OverflowCounts
 from sad_deploy.quant.qspec import QuantizedGraph, SynapseSpec
 from sad_deploy.quant.reference import run_quantized
 
@@ -96,23 +97,38 @@ def _layer(
     return LayerReport(node, kind, spec is not None, **common)  # type: ignore[arg-type]
 
 
-class _FloatSpikes:
-    """The float run's neuron outputs, kept as packed bits (spikes are 0/1), and its outputs."""
+class FloatReference:
+    """The float run's neuron outputs, kept as packed bits (spikes are 0/1), and its outputs.
 
-    def __init__(self, folded: Graph, inputs: Mapping[str, Array], neurons: set[str]) -> None:
+    Fed node by node (``see``), so it can ride along any float run of the folded graph (the
+    compile's calibration run) instead of interpreting the graph once more.
+    """
+
+    def __init__(self, folded: Graph, neurons: set[str]) -> None:
+        self.neurons = neurons
         self.bits: dict[str, tuple[np.ndarray, torch.Size]] = {}
         self.other: dict[str, torch.Tensor] = {}  # a neuron output that is not 0/1
-        bound = {v: k for k, v in folded.outputs.items() if k in _OUTPUTS}
+        self._bound = {v: k for k, v in folded.outputs.items() if k in _OUTPUTS}
         self.outputs: dict[str, torch.Tensor] = {}
-        for node, _, out in evaluate(folded, inputs):
-            if node.name in neurons:
-                if bool(((out == 0) | (out == 1)).all()):
-                    flat = (out != 0).reshape(-1).numpy()
-                    self.bits[node.name] = (np.packbits(flat), out.shape)
-                else:
-                    self.other[node.name] = out.clone()
-            if node.name in bound:
-                self.outputs[bound[node.name]] = out
+
+    @classmethod
+    def run(cls, folded: Graph, inputs: Mapping[str, Array], neurons: set[str]) -> FloatReference:
+        """Interpret ``folded`` on ``inputs`` and keep what the report compares."""
+        ref = cls(folded, neurons)
+        for node, ins, out in evaluate(folded, inputs):
+            ref.see(node, ins, out)
+        return ref
+
+    def see(self, node: Node, ins: Sequence[torch.Tensor], out: torch.Tensor) -> None:
+        """Keep ``out`` of ``node`` if the report compares it (``ins`` is unused)."""
+        if node.name in self.neurons:
+            if bool(((out == 0) | (out == 1)).all()):
+                flat = (out != 0).reshape(-1).numpy()
+                self.bits[node.name] = (np.packbits(flat), out.shape)
+            else:
+                self.other[node.name] = out.clone()
+        if node.name in self._bound:
+            self.outputs[self._bound[node.name]] = out
 
     def mismatch(self, name: str, got: torch.Tensor) -> float:
         """Fraction of the elements of neuron ``name`` where ``got`` differs from the float run."""
@@ -139,6 +155,23 @@ _OUTPUTS = ("segmentation", "final_traj")
 """Output keys whose float and quantized values the report compares."""
 
 
+def report_neurons(qgraph: QuantizedGraph, folded: Graph) -> set[str]:
+    """The neuron nodes whose spikes the report compares (LIF and Heaviside nodes)."""
+    present = {n.name for n in qgraph.graph.nodes}
+    return {n.name for n in folded.nodes if isinstance(n.op, LIF | Heaviside)} & present
+
+
+@dataclass(frozen=True, slots=True)
+class QuantizedOutcome:
+    """What one run of the quantized graph gave: outputs and the per-node figures."""
+
+    outputs: Mapping[str, torch.Tensor]
+    mismatches: Mapping[str, float]
+    """Neuron node -> ``FloatReference.mismatch`` of its output."""
+    saturations: Mapping[str, int]
+    overflows: Mapping[str, OverflowCounts]
+
+
 def quantization_report(
     qgraph: QuantizedGraph, float_graph: Graph, inputs: Mapping[str, Array]
 ) -> QuantReport:
@@ -148,30 +181,37 @@ def quantization_report(
     run is compared with them node by node, so no run records every value.
     """
     folded = fold_batchnorm(float_graph)
-    present = {n.name for n in qgraph.graph.nodes}
-    neurons = {n.name for n in folded.nodes if isinstance(n.op, LIF | Heaviside)} & present
-    ref = _FloatSpikes(folded, inputs, neurons)
+    neurons = report_neurons(qgraph, folded)
+    ref = FloatReference.run(folded, inputs, neurons)
     mismatches: dict[str, float] = {}
 
     def observe(name: str, value: torch.Tensor) -> None:
         mismatches[name] = ref.mismatch(name, value)
 
     run = run_quantized(qgraph, inputs, observe=observe, watch=neurons)
-    got, sat, ovf = run.outputs, run.saturations, run.overflows
+    outcome = QuantizedOutcome(run.outputs, mismatches, run.saturations, run.overflows)
+    return report_from(qgraph, folded, ref, outcome)
+
+
+def report_from(
+    qgraph: QuantizedGraph, folded: Graph, ref: FloatReference, got: QuantizedOutcome
+) -> QuantReport:
+    """The report of one quantized run against the float reference of the folded graph."""
+    present = {n.name for n in qgraph.graph.nodes}
     layers = []
     worst = 1.0
     for node in folded.nodes:
         name = node.name
-        if (name not in neurons and name not in qgraph.specs) or name not in present:
+        if (name not in ref.neurons and name not in qgraph.specs) or name not in present:
             continue
-        mismatch = mismatches.get(name) if name in neurons else None
+        mismatch = got.mismatches.get(name) if name in ref.neurons else None
         if mismatch is not None:
             worst = min(worst, 1.0 - mismatch)
-        counts = ovf.get(name)
+        counts = got.overflows.get(name)
         pair = (counts.current, counts.voltage) if counts is not None else (0, 0)
-        layers.append(_layer(qgraph, name, mismatch, sat, pair))
+        layers.append(_layer(qgraph, name, mismatch, got.saturations, pair))
     return QuantReport(
-        qgraph.profile, tuple(layers), *_output_effects(ref.outputs, got, folded), worst,
+        qgraph.profile, tuple(layers), *_output_effects(ref.outputs, got.outputs, folded), worst,
         tuple(qgraph.notes) + tuple(
             f"host group {g}: real input on a chip without graded spikes"
             for g in qgraph.host_groups
@@ -193,4 +233,12 @@ def _output_effects(
     return iou, l2
 
 
-__all__ = ["LayerReport", "QuantReport", "quantization_report"]
+__all__ = [
+    "FloatReference",
+    "LayerReport",
+    "QuantReport",
+    "QuantizedOutcome",
+    "quantization_report",
+    "report_from",
+    "report_neurons",
+]

@@ -190,9 +190,10 @@ def _interpolate(lw: Lowering, call: Call) -> Value:
     mode, corners = call.arg(3, "mode", "nearest"), call.arg(4, "align_corners")
     if call.arg(5, "recompute_scale_factor") or call.arg(6, "antialias", False):
         raise call.unsupported("recompute_scale_factor / antialias", "leave them unset")
-    pair: Callable[[Any], tuple[Any, Any]] = lambda v: (  # noqa: E731
-        tuple(v) if isinstance(v, tuple | list | torch.Size) else (v, v)
-    )
+
+    def pair(v: Any) -> tuple[Any, ...]:
+        return tuple(v) if isinstance(v, tuple | list | torch.Size) else (v, v)
+
     op = Upsample(
         mode=mode,
         size=None if size is None else tuple(int(s) for s in pair(size)),  # type: ignore[arg-type]
