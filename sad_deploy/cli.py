@@ -89,6 +89,12 @@ def compile(
     fallback_profile: Annotated[
         str | None, typer.Option(help="Profile that supplies values this profile leaves null.")
     ] = None,
+    chips: Annotated[
+        int | None, typer.Option(min=1, help="Chips the system may use (default: the profile's).")
+    ] = None,
+    multiplex_batch: Annotated[
+        bool, typer.Option(help="Run a layer's images one after another on the same cores.")
+    ] = False,
 ) -> None:
     """Compile MODEL for a profile and write the artifact directory (report.json/md/html)."""
     from sad_deploy.pipeline import CompileOptions, compile_to
@@ -101,6 +107,8 @@ def compile(
         seed=seed,
         backend=backend,
         fallback_profile=fallback_profile,
+        chips=chips,
+        multiplex_batch=multiplex_batch,
     )
     with progress_observer(err_console) as observer:
         path, result = compile_to(options, out, observer)

@@ -245,6 +245,15 @@ def test_partition_error_exits_2_with_its_message(tmp_path: Path) -> None:
     assert not out.exists()
 
 
+def test_chips_option_fails_fast_at_the_fit_stage(tmp_path: Path) -> None:
+    out = tmp_path / "b"
+    result = runner.invoke(app, ["compile", "--chips", "1", "-o", str(out)])
+    assert result.exit_code == 2, result.output
+    errors = [ln for ln in result.output.splitlines() if ln.startswith("error: ")]
+    assert len(errors) == 1 and "needs at least" in errors[0], result.output
+    assert not out.exists()
+
+
 def test_out_of_memory_prints_one_line_and_exits_3(monkeypatch: pytest.MonkeyPatch) -> None:
     import sad_deploy.pipeline as pipeline
 

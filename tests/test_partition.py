@@ -23,7 +23,7 @@ from sad_deploy.ir import (
     TensorMeta,
     examples,
 )
-from sad_deploy.partition import Placement, find_groups, partition
+from sad_deploy.partition import Placement, check_fits, find_groups, partition
 from sad_deploy.partition.check import check_placement
 from sad_deploy.partition.synthetic import sad_shaped_graph
 
@@ -119,6 +119,22 @@ def test_too_many_chips_error() -> None:
     graph = sad_shaped_graph(scale=0.1, width=0.25, stages=("bev",))
     with pytest.raises(PartitionError, match=r"at most 1 chips; time-multiplex"):
         partition(graph, load_profile("loihi2"), chips=1, strategy="sequential")
+
+
+def test_check_fits_is_a_lower_bound_and_refuses_early() -> None:
+    graph = sad_shaped_graph(scale=0.1, width=0.25, stages=("bev",))
+    profile = load_profile("loihi2")
+    bound = check_fits(graph, profile)
+    for strategy in ("sequential", "optimized"):
+        assert bound <= partition(graph, profile, strategy=strategy).cores_used
+    per_chip = profile.cores_per_chip or 1
+    chips = -(-bound // per_chip)
+    assert check_fits(graph, profile, chips=chips) == bound
+    if chips > 1:
+        with pytest.raises(PartitionError, match=rf"at least {bound:,} cores .* at most"):
+            check_fits(graph, profile, chips=chips - 1)
+    with pytest.raises(PartitionError, match=r"at least .*--multiplex-batch"):
+        check_fits(sad_shaped_graph(scale=0.1, width=0.25), profile, chips=1)
 
 
 def test_weight_sharing_saves_cores() -> None:

@@ -24,7 +24,7 @@
 """
 
 from sad_deploy.partition.groups import GroupSet, NeuronGroup, Term, find_groups
-from sad_deploy.partition.mapper import DEFAULT_RATE, STRATEGIES, partition
+from sad_deploy.partition.mapper import DEFAULT_RATE, STRATEGIES, check_fits, partition
 from sad_deploy.partition.placement import CorePositions, Placement, SliceTable, Traffic
 
 __all__ = [
@@ -37,6 +37,7 @@ __all__ = [
     "SliceTable",
     "Term",
     "Traffic",
+    "check_fits",
     "find_groups",
     "partition",
 ]

@@ -69,12 +69,14 @@ def no_fit(
 
 
 def too_many_chips(
-    cores: int, chips: int, allowed: int, per_chip: int, profile: str
+    cores: int, chips: int, allowed: int, per_chip: int, profile: str, bound: bool = False
 ) -> PartitionError:
-    """The error for a mapping that needs more chips than the system has."""
+    """The error for a mapping (or its core lower bound) that needs more chips than allowed."""
+    need = "at least " if bound else ""
     return PartitionError(
-        f"the model needs {cores:,} cores ({chips:,} chips of {per_chip}) but the {profile} "
-        f"system has at most {allowed:,} chips; time-multiplex the batch axis "
-        "(multiplex_batch=True runs the images one after another, that stage's latency times "
-        "the batch), enable weight sharing, or pass a larger chips="
+        f"the model needs {need}{cores:,} cores ({chips:,} chips of {per_chip}) but the "
+        f"{profile} system has at most {allowed:,} chips; time-multiplex the batch axis "
+        "(`--multiplex-batch`, multiplex_batch=True: the images run one after another, that "
+        "stage's latency times the batch), enable weight sharing in the profile, or allow "
+        "more chips (`--chips N`, chips=N)"
     )

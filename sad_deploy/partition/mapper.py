@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
 
@@ -15,7 +16,7 @@ from sad_deploy.partition.bound import lower_bound
 from sad_deploy.partition.choose import choose_tile, fewest_parts, psum_bits
 from sad_deploy.partition.groups import NeuronGroup, find_groups
 from sad_deploy.partition.hypergraph import PairTerm, pair_terms, traffic_costs
-from sad_deploy.partition.mesh import MeshMapping, chip_count, map_to_mesh
+from sad_deploy.partition.mesh import MeshMapping, allowed_chips, chip_count, map_to_mesh
 from sad_deploy.partition.pack import packed_cores
 from sad_deploy.partition.place import SliceInfo, sequential_cores
 from sad_deploy.partition.placement import Placement, SliceTable, Traffic
@@ -116,6 +117,58 @@ def plan_tilings(
             coarse |= readers
 
 
+def _split_context(
+    graph: Graph,
+    found: list[NeuronGroup],
+    host: tuple[str, ...],
+    profile: HardwareProfile,
+    rates: Mapping[str, float],
+    default_rate: float,
+    consumers: dict[str, list[Consumer]],
+) -> SplitContext:
+    limits = core_limits(profile)
+    return SplitContext(
+        limits=limits,
+        bits=bits_per_synapse(profile),
+        sharing=profile.core.conv_weight_sharing,
+        rates=rates,
+        default_rate=default_rate,
+        consumers=consumers,
+        graded=profile.accepts_graded_input and not profile.is_unconstrained,
+        allowance=allowances(graph, found, host, limits, profile),
+        psum=partial_sum_format(profile),
+    )
+
+
+def check_fits(
+    graph: Graph, profile: HardwareProfile, *, chips: int | None = None,
+    multiplex_batch: bool = False,
+) -> int:  # fmt: skip
+    """The core lower bound (``bound``), refused at once when the system cannot hold it.
+
+    The bound does not depend on firing rates, so a model far too large for a chip fails
+    here in a second, before the calibration run that ``partition`` needs (minutes at the
+    official size).
+
+    Raises:
+        PartitionError: even the lower bound needs more chips than the system has.
+    """
+    found = list(find_groups(graph).groups)
+    if multiplex_batch:
+        found = [replace(g, view=(1, *g.view[1:])) for g in found]
+    host = _host_groups(graph, found, profile)
+    ctx = _split_context(graph, found, host, profile, {}, DEFAULT_RATE, {})
+    on_core = [g.name for g in found if g.name not in host]
+    need = lower_bound(graph, {g.name: g for g in found}, on_core, ctx)
+    if profile.is_unconstrained:
+        return need
+    per_chip = max(profile.cores_per_chip or 1, 1)
+    n_chips, allowed = math.ceil(need / per_chip), allowed_chips(profile, chips)
+    if n_chips > allowed:
+        raise perr.too_many_chips(need, n_chips, int(allowed), per_chip, profile.name, True)
+    return need
+
+
 def _plan(
     graph: Graph,
     profile: HardwareProfile,
@@ -128,18 +181,7 @@ def _plan(
     host = _host_groups(graph, found, profile)
     groups = {g.name: g for g in found}
     consumers: dict[str, list[Consumer]] = {}
-    limits = core_limits(profile)
-    ctx = SplitContext(
-        limits=limits,
-        bits=bits_per_synapse(profile),
-        sharing=profile.core.conv_weight_sharing,
-        rates=rates,
-        default_rate=default_rate,
-        consumers=consumers,
-        graded=profile.accepts_graded_input and not profile.is_unconstrained,
-        allowance=allowances(graph, found, host, limits, profile),
-        psum=partial_sum_format(profile),
-    )
+    ctx = _split_context(graph, found, host, profile, rates, default_rate, consumers)
     tilings: dict[str, Tiling] = {}
     bounds: dict[str, dict[str, float]] = {}
     slots: dict[str, tuple[dict[str, float], dict[str, float]]] = {}

@@ -45,7 +45,8 @@ class MeshMapping:
         return CorePositions(used, self.chip[used], self.local[used], self.xyz[used])
 
 
-def _allowed_chips(profile: HardwareProfile, chips: int | None) -> float:
+def allowed_chips(profile: HardwareProfile, chips: int | None) -> float:
+    """Chips the system may use: ``chips``, else the profile's ``chips`` or ``system.max_chips``."""
     if chips is not None:
         return float(chips)
     if profile.chips > 1:
@@ -65,7 +66,7 @@ def chip_count(
     per_chip = n_cores if profile.is_unconstrained else (profile.cores_per_chip or 1)
     per_chip = max(per_chip, 1)
     n_chips = max(1, math.ceil(n_cores / per_chip))
-    allowed = _allowed_chips(profile, chips)
+    allowed = allowed_chips(profile, chips)
     if n_chips > allowed:
         raise perr.too_many_chips(n_cores, n_chips, int(allowed), per_chip, profile.name)
     return n_cores, per_chip, n_chips

@@ -1,11 +1,13 @@
 """`compile_model`: model + profile + scene -> graph, placement, outputs and a `CompileReport`.
 
 Stages, in order: load, trace, passes (value-preserving: the float graph stays bitwise the
-torch model), lower (BN folded into the convs, as every chip needs; the spikes this flips are
-measured on the scene and reported), calibrate (float reference run of the lowered graph on the
-scene: firing rates for the partitioner), partition (before the slower quantizer, so that a
-model that does not fit fails fast), quantize, execute (the quantized graph: the profile's
-integers on integer chips, float on float ones), estimate. A `SadDeployError` from any stage
+torch model), lower (BN folded into the convs, as every chip needs), fit (the rate-free core
+lower bound against the system, so a model far too large fails in seconds), calibrate (the
+unfolded and the folded float graph run side by side on the scene: the spikes the fold flips,
+firing rates for the partitioner, value ranges for the quantizer, the float reference of the
+quantization report), partition, quantize, execute (the quantized graph: the profile's
+integers on integer chips, float on float ones; its run is also the quantization report's),
+estimate. These are three runs of the graph in all. A `SadDeployError` from any stage
 propagates (the CLI prints it and exits 2).
 """
 
@@ -27,7 +29,7 @@ from sad_deploy.errors import SadDeployError
 from sad_deploy.executor import RunResult, run
 from sad_deploy.hwprofile import HardwareProfile, load_profile
 from sad_deploy.ir import LIF, Graph, Heaviside
-from sad_deploy.partition import Placement, partition
+from sad_deploy.partition import Placement, check_fits, partition
 from sad_deploy.passes import DEFAULT_PIPELINE, pass_name, run_passes
 from sad_deploy.pipeline.estimate import Estimates, estimate_plan, layer_rows
 from sad_deploy.pipeline.inputs import Calibration, CalibrationMeter, graph_inputs
@@ -91,6 +93,10 @@ class CompileOptions:
     strategy: str = "optimized"
     backend: str = "dense"
     fallback_profile: str | Path | None = None
+    chips: int | None = None
+    """Chips the system may use (default: the profile's ``chips`` or ``system.max_chips``)."""
+    multiplex_batch: bool = False
+    """Run a layer's images one after another on the same cores (``partition``)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -266,10 +272,15 @@ def compile_model(options: CompileOptions, observer: Observer | None = None) -> 
     with log.stage("passes", "running graph passes"):
         passed = run_passes(traced)
     log.record("passes", "ok", ", ".join(pass_name(p) for p in DEFAULT_PIPELINE))
-    graph, inputs, lowering, calib, ref = _lower(passed, ld, log)
+    graph, inputs, lowering, calib, ref = _lower(passed, ld, options, log)
     with log.stage("partition", f"partitioning onto {ld.profile.name}"):
         placement = partition(
-            graph, ld.profile, rates=dict(calib.firing_rates), strategy=options.strategy
+            graph,
+            ld.profile,
+            rates=dict(calib.firing_rates),
+            strategy=options.strategy,
+            chips=options.chips,
+            multiplex_batch=options.multiplex_batch,
         )
     log.record("partition", "ok", f"{placement.cores_used} cores on {placement.chips_used} chips")
     with log.stage("quantize", f"quantizing for {ld.profile.name}"):
@@ -299,17 +310,24 @@ def compile_model(options: CompileOptions, observer: Observer | None = None) -> 
 
 
 def _lower(
-    passed: Graph, ld: _Loaded, log: StageLog
+    passed: Graph, ld: _Loaded, options: CompileOptions, log: StageLog
 ) -> tuple[Graph, dict[str, torch.Tensor], LoweringSection, Calibration, FloatReference]:
     """The lowered graph, its inputs from the scene, the lowering's measured effect, and
     what the lowered (deployed float) graph's run measured: calibration and float reference.
 
-    The two float runs of the fold comparison are the compile's only interpreter runs: the
-    calibration and the quantization report's float reference ride along the folded one.
+    A model that cannot fit fails before any run (``check_fits``). The two float runs of the
+    fold comparison are the compile's only interpreter runs: the calibration and the
+    quantization report's float reference ride along the folded one.
     """
-    with log.stage("lower", "folding BatchNorm into the convs; calibration run on the scene"):
+    with log.stage("lower", "folding BatchNorm into the convs"):
         graph = lower(passed)
         inputs = graph_inputs(graph, ld.sample, ld.model.cfg)
+    with log.stage("fit", f"core lower bound on {ld.profile.name}"):
+        bound = check_fits(
+            graph, ld.profile, chips=options.chips, multiplex_batch=options.multiplex_batch
+        )
+    log.record("fit", "ok", f"at least {bound:,} cores")
+    with log.stage("calibrate", "calibration run on the scene, unfolded and folded side by side"):
         meter = CalibrationMeter(graph, inputs)
         neurons = {n.name for n in graph if isinstance(n.op, LIF | Heaviside)}
         ref = FloatReference(graph, neurons)
