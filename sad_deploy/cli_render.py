@@ -8,7 +8,7 @@ from pathlib import Path
 from types import MappingProxyType
 
 from rich.console import Console
-from rich.progress import Progress, SpinnerColumn, TextColumn, TimeElapsedColumn
+from rich.progress import BarColumn, Progress, SpinnerColumn, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
 from sad_deploy.errors import ExportError
@@ -17,27 +17,34 @@ from sad_deploy.pipeline.layers import dense_flops, layer_nodes
 from sad_deploy.report.document import num
 from sad_deploy.report.model import CompileReport, EnergySection, LatencySection, PlanSection
 
+Advance = Callable[[int, int], None]
+
 
 class _RichStages:
-    """Shows each stage as a spinner line that ends with its wall time."""
+    """Shows each stage as a spinner line that ends with its wall time; stages that report
+    progress (graph runs: nodes done of all) get a bar too."""
 
     def __init__(self, progress: Progress) -> None:
         self.progress = progress
 
     @contextmanager
-    def _span(self, description: str) -> Iterator[None]:
-        task = self.progress.add_task(description, total=1)
-        yield
-        self.progress.update(task, completed=1)
+    def _span(self, description: str) -> Iterator[Advance]:
+        task = self.progress.add_task(description, total=None)
 
-    def stage(self, name: str, description: str) -> AbstractContextManager[None]:
+        def advance(done: int, total: int) -> None:
+            self.progress.update(task, completed=done, total=total)
+
+        yield advance
+        self.progress.update(task, completed=1, total=1)
+
+    def stage(self, name: str, description: str) -> AbstractContextManager[Advance]:
         return self._span(f"{name}: {description}")
 
 
 @contextmanager
 def progress_observer(console: Console) -> Iterator[_RichStages]:
     """A pipeline observer that draws rich progress on ``console``."""
-    columns = (SpinnerColumn(finished_text="done"), TextColumn("{task.description}"))
+    columns = (SpinnerColumn(finished_text="done"), TextColumn("{task.description}"), BarColumn(12))
     with Progress(*columns, TimeElapsedColumn(), console=console, transient=False) as progress:
         yield _RichStages(progress)
 

@@ -150,6 +150,7 @@ Observe = Callable[[str, torch.Tensor], None]
 def _execute(
     ctx: Context, boundary: _Boundary, ints: IntegerValues | None, values: dict[str, torch.Tensor],
     drops: Mapping[int, list[str]], watch: tuple[Observe | None, Collection[str]],
+    progress: Callable[[int, int], None] | None,
 ) -> None:  # fmt: skip
     """Every node in order: integers for quantized core nodes, floats elsewhere."""
     graph = ctx.graph
@@ -171,6 +172,8 @@ def _execute(
             observe(node.name, out if ints is None else ints.real(ctx, node.name, out))
         for name in drops.get(index, ()):
             values.pop(name, None)
+        if progress is not None:
+            progress(index + 1, len(graph.nodes))
     for value in dict.fromkeys(graph.outputs.values()):
         boundary.cross(value, values[value], "host", value)
 
@@ -201,6 +204,7 @@ def run(
     state: NeuronState | None = None,
     observe: Observe | None = None,
     watch: Collection[str] = (),
+    progress: Callable[[int, int], None] | None = None,
 ) -> RunResult:
     """Run ``graph`` on ``inputs``, counting per node, core and global time step.
 
@@ -216,6 +220,7 @@ def run(
         state: initial membranes of LIF nodes without a ``v0`` input (default: reset).
         observe: called with (name, float view) of every node in ``watch`` as it is made,
             for comparisons that must not record every value (official SAD: ~9 GB of spikes).
+        progress: called with (nodes done, nodes) after every node.
 
     Raises:
         ExecutionError: bad inputs, backend or record names; a kernel failure.
@@ -240,7 +245,7 @@ def run(
         i.name: to_held(inputs[i.name], i.meta, f"graph input %{i.name}") for i in graph.inputs
     }
     with torch.no_grad():
-        _execute(ctx, boundary, ints, values, drops, (observe, set(watch)))
+        _execute(ctx, boundary, ints, values, drops, (observe, set(watch)), progress)
     outputs = _outputs(ctx, ints, values, recorded)
     return RunResult(
         outputs=MappingProxyType(outputs),

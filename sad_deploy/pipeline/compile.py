@@ -14,7 +14,7 @@ propagates (the CLI prints it and exits 2).
 from __future__ import annotations
 
 import time
-from collections.abc import Iterator, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from contextlib import AbstractContextManager, contextmanager, nullcontext
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -68,17 +68,25 @@ DEFAULT_PROFILE = "loihi2"
 OUTPUTS_FILE = "outputs.safetensors"
 
 
+Advance = Callable[[int, int], None]
+"""Progress inside a stage: (done, total) units of work, e.g. graph nodes run."""
+
+
 class Observer(Protocol):
     """Receives stage starts (the CLI shows them as rich progress)."""
 
-    def stage(self, name: str, description: str) -> AbstractContextManager[object]:
-        """A context that spans the stage."""
+    def stage(self, name: str, description: str) -> AbstractContextManager[Advance | None]:
+        """A context that spans the stage; its value, if any, is told the stage's progress."""
         ...
 
 
 class Silent:
-    def stage(self, name: str, description: str) -> AbstractContextManager[object]:
+    def stage(self, name: str, description: str) -> AbstractContextManager[Advance | None]:
         return nullcontext()
+
+
+def _ignore(done: int, total: int) -> None:
+    return None
 
 
 @dataclass(frozen=True, slots=True)
@@ -122,10 +130,10 @@ class StageLog:
     timings: dict[str, float] = field(default_factory=dict)
 
     @contextmanager
-    def stage(self, name: str, description: str) -> Iterator[None]:
+    def stage(self, name: str, description: str) -> Iterator[Advance]:
         start = time.perf_counter()
-        with self.observer.stage(name, description):
-            yield
+        with self.observer.stage(name, description) as advance:
+            yield advance or _ignore
         self.timings[name] = round(time.perf_counter() - start, 3)
 
     def record(self, name: str, status: Status, detail: str) -> None:
@@ -184,6 +192,7 @@ def execute_stage(
     backend: str,
     log: StageLog,
     ref: FloatReference | None = None,
+    advance: Advance | None = None,
 ) -> tuple[RunResult, QuantizedOutcome]:
     """Run the executor on the placed (quantized) graph, comparing its neurons with ``ref``."""
     mismatches: dict[str, float] = {}
@@ -195,7 +204,7 @@ def execute_stage(
     present = {n.name for n in (graph.graph if isinstance(graph, QuantizedGraph) else graph)}
     watch = () if ref is None else ref.neurons & present
     result = run(graph, inputs, placement=placement, backend=backend, profile=profile,  # type: ignore[arg-type]
-                 observe=observe, watch=watch)  # fmt: skip
+                 observe=observe, watch=watch, progress=advance)  # fmt: skip
     kind = "integer" if isinstance(graph, QuantizedGraph) and not graph.is_identity else "float"
     steps = result.counts.n_steps
     log.record("execute", "ok", f"{backend} backend, {kind} numerics: {steps} global time steps")
@@ -287,9 +296,9 @@ def compile_model(options: CompileOptions, observer: Observer | None = None) -> 
         quantized = quantize_graph(graph, ld.profile, calib.ranges)
     kind = type(quantized.numerics).__name__
     log.record("quantize", "ok", f"{len(quantized.specs)} core nodes in {kind}")
-    with log.stage("execute", f"running the executor ({options.backend})"):
+    with log.stage("execute", f"running the executor ({options.backend})") as advance:
         result, got = execute_stage(
-            quantized, inputs, placement, ld.profile, options.backend, log, ref
+            quantized, inputs, placement, ld.profile, options.backend, log, ref, advance
         )
     quant = _quant_section(quantized, graph, ref, got)
     with log.stage("estimate", "energy and latency"):
@@ -307,6 +316,17 @@ def compile_model(options: CompileOptions, observer: Observer | None = None) -> 
     return _finish(
         options, ld, traced, graph, lowering, calib, quantized, quant, placement, result, est, log
     )
+
+
+class _Counter:
+    """A NodeObserver that reports nodes seen as progress."""
+
+    def __init__(self, total: int, advance: Advance) -> None:
+        self.done, self.total, self.advance = 0, total, advance
+
+    def see(self, node: object, ins: object, out: object) -> None:
+        self.done += 1
+        self.advance(self.done, self.total)
 
 
 def _lower(
@@ -327,11 +347,13 @@ def _lower(
             graph, ld.profile, chips=options.chips, multiplex_batch=options.multiplex_batch
         )
     log.record("fit", "ok", f"at least {bound:,} cores")
-    with log.stage("calibrate", "calibration run on the scene, unfolded and folded side by side"):
+    with log.stage("calibrate", "float runs on the scene (unfolded, folded)") as advance:
         meter = CalibrationMeter(graph, inputs)
         neurons = {n.name for n in graph if isinstance(n.op, LIF | Heaviside)}
         ref = FloatReference(graph, neurons)
-        effect = measure_fold(passed, graph, inputs, (meter.see, ref.see))
+        total = len(graph.nodes)
+        nodes = _Counter(total, advance)
+        effect = measure_fold(passed, graph, inputs, (meter.see, ref.see, nodes.see))
         calib = meter.result()
     log.record("lower", "ok", f"{', '.join(lowering_names())}: {effect.summary()}")
     rates = len(calib.firing_rates)
