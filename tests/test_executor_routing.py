@@ -143,3 +143,15 @@ def test_host_groups_send_bytes_not_packets(graph: Graph, x: torch.Tensor) -> No
     assert result.per_node["lif1"].packets == 0
     spikes = int(result.outputs["%lif1"].sum())
     assert result.per_core[HOST].host_bytes_in == 4 * spikes  # address events into the cores
+
+
+@pytest.mark.parametrize(("n", "high"), [(0, 5), (1, 1), (200, 50), (300, 10**7), (10**5, 10**5)])
+def test_unique_inverse_equals_numpy_unique(n: int, high: int) -> None:
+    from sad_deploy.executor.routing import unique_inverse
+
+    a = np.random.default_rng(n).integers(0, high, n)
+    keys, inverse = unique_inverse(a)
+    want_keys, want_inverse = np.unique(a, return_inverse=True)
+    assert np.array_equal(keys, want_keys)
+    assert np.array_equal(inverse, want_inverse.reshape(-1))
+    assert np.array_equal(keys[inverse], a)

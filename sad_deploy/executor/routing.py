@@ -214,6 +214,22 @@ def tile_masks(table: SliceTable, flat: int, shape: tuple[int, ...]) -> Masks:
     return out
 
 
+def unique_inverse(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``np.unique(a, return_inverse=True)`` of non-negative integers, in linear time where
+    their range is dense (core ids: millions of entries over at most millions of cores)."""
+    if not len(a):
+        return a.copy(), np.zeros(0, dtype=np.int64)
+    lo = int(a.min())
+    span = int(a.max()) - lo + 1
+    if span > 8 * len(a):  # sparse: the sort is cheaper than the mask
+        keys, inverse = np.unique(a, return_inverse=True)
+        return keys, inverse.reshape(-1)
+    mask = np.zeros(span, dtype=bool)
+    mask[a - lo] = True
+    rank = np.cumsum(mask) - 1
+    return np.flatnonzero(mask) + lo, rank[a - lo]
+
+
 def flat_product(masks: Masks) -> np.ndarray:
     """Flat indices (row-major over the mask lengths) of the product set of ``masks``."""
     sizes = [len(m) for m in masks]

@@ -34,6 +34,7 @@ from sad_deploy.executor.routing import (
     Keep,
     flat_product,
     tile_masks,
+    unique_inverse,
     walk_masks,
 )
 from sad_deploy.ir import Graph
@@ -129,7 +130,7 @@ class Router:
             src_c.append(self.exp[2])
             dst_c.append(self.exp[3])
         s_all, d_all = np.concatenate(src_c), np.concatenate(dst_c)
-        self.cores, local = np.unique(np.concatenate([s_all, d_all]), return_inverse=True)
+        self.cores, local = unique_inverse(np.concatenate([s_all, d_all]))
         self.src_local, self.dst_local = local[: len(s_all)], local[len(s_all) :]
         costs = geo.costs(s_all, d_all)
         self.weights = {k: costs[k].astype(np.float64) for k in ("intra", "ew", "ns", "cross")}
