@@ -14,10 +14,9 @@ from rich.table import Table
 from sad_deploy.errors import ExportError
 from sad_deploy.ir import Graph, SynapseOp
 from sad_deploy.pipeline.layers import dense_flops, layer_nodes
+from sad_deploy.pipeline.stages import Advance
 from sad_deploy.report.document import num
 from sad_deploy.report.model import CompileReport, EnergySection, LatencySection, PlanSection
-
-Advance = Callable[[int, int], None]
 
 
 class _RichStages:

@@ -13,12 +13,9 @@ propagates (the CLI prints it and exits 2).
 
 from __future__ import annotations
 
-import time
-from collections.abc import Callable, Iterator, Mapping
-from contextlib import AbstractContextManager, contextmanager, nullcontext
-from dataclasses import dataclass, field, replace
+from collections.abc import Mapping
+from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Protocol
 
 import torch
 
@@ -49,6 +46,7 @@ from sad_deploy.pipeline.sections import (
     placement_section,
     plan_section,
 )
+from sad_deploy.pipeline.stages import Advance, Observer, Silent, StageLog
 from sad_deploy.quant.diagnostics import FloatReference, QuantizedOutcome, report_from
 from sad_deploy.quantize import QuantizedGraph, QuantReport, quantize_graph
 from sad_deploy.report.model import (
@@ -58,35 +56,12 @@ from sad_deploy.report.model import (
     ProfileInfo,
     QuantizationSection,
     SceneInfo,
-    StageRecord,
-    Status,
 )
 from sad_deploy.sad import SAD
 from sad_deploy.tracing import example_inputs, trace
 
 DEFAULT_PROFILE = "loihi2"
 OUTPUTS_FILE = "outputs.safetensors"
-
-
-Advance = Callable[[int, int], None]
-"""Progress inside a stage: (done, total) units of work, e.g. graph nodes run."""
-
-
-class Observer(Protocol):
-    """Receives stage starts (the CLI shows them as rich progress)."""
-
-    def stage(self, name: str, description: str) -> AbstractContextManager[Advance | None]:
-        """A context that spans the stage; its value, if any, is told the stage's progress."""
-        ...
-
-
-class Silent:
-    def stage(self, name: str, description: str) -> AbstractContextManager[Advance | None]:
-        return nullcontext()
-
-
-def _ignore(done: int, total: int) -> None:
-    return None
 
 
 @dataclass(frozen=True, slots=True)
@@ -119,25 +94,6 @@ class CompileResult:
     profile: HardwareProfile
     timings: Mapping[str, float]
     quantized: QuantizedGraph
-
-
-@dataclass
-class StageLog:
-    """Stage records and wall times of one compile (internal, mutable while it runs)."""
-
-    observer: Observer
-    stages: list[StageRecord] = field(default_factory=list)
-    timings: dict[str, float] = field(default_factory=dict)
-
-    @contextmanager
-    def stage(self, name: str, description: str) -> Iterator[Advance]:
-        start = time.perf_counter()
-        with self.observer.stage(name, description) as advance:
-            yield advance or _ignore
-        self.timings[name] = round(time.perf_counter() - start, 3)
-
-    def record(self, name: str, status: Status, detail: str) -> None:
-        self.stages.append(StageRecord(name=name, status=status, detail=detail))
 
 
 def _layer_errors(rep: QuantReport) -> dict[str, float]:

@@ -10,12 +10,13 @@ from sad_deploy.hwprofile import load_profile
 from sad_deploy.ir import Graph
 from sad_deploy.passes import run_passes
 from sad_deploy.pipeline.artifact import CONFIG, open_artifact
-from sad_deploy.pipeline.compile import Silent, StageLog, execute_stage
+from sad_deploy.pipeline.compile import execute_stage
 from sad_deploy.pipeline.estimate import estimate_plan
 from sad_deploy.pipeline.inputs import calibrate, graph_inputs
 from sad_deploy.pipeline.lower import lower
 from sad_deploy.pipeline.model import load_model, resolve_model, synthetic_scene
 from sad_deploy.pipeline.sections import plan_section
+from sad_deploy.pipeline.stages import Silent, StageLog
 from sad_deploy.report.model import CompileReport, EnergySection, LatencySection, PlanSection
 from sad_deploy.sad import SADConfig
 from sad_deploy.tracing import example_inputs, trace
