@@ -60,6 +60,8 @@ def _chip_use(
     profile: HardwareProfile, cores: Sequence[int], tiles_used: int | None, chips_used: int | None
 ) -> tuple[int, int]:
     """(tiles, chips) used: derived from the core ids, checked against what the caller says."""
+    if profile.is_unconstrained:  # one abstract core: no tiles or chips to span
+        return (tiles_used or 1, chips_used or 1)
     tiles_on: dict[int, set[int]] = {}
     for core in cores:
         chip, local = profile.split_core(core)

@@ -129,6 +129,9 @@ def test_fixed_tick_and_realtime_throttle() -> None:
 def test_refusals() -> None:
     with pytest.raises(ProfileError, match="async"):
         latency.estimate({0: [OpCounts(ac=1)]}, load_profile("speck"))
+    # the abstract chip has no core count: its refusal is the missing clock, not core 0
+    with pytest.raises(ProfileError, match="timestep.mode is async"):
+        latency.estimate({0: [OpCounts(ac=1)]}, load_profile("abstract-45nm"))
     with pytest.raises(ExecutionError, match="different lengths"):
         latency.estimate({0: [ZERO], 1: [ZERO, ZERO]}, load_profile("loihi1"))
     with pytest.raises(ExecutionError, match="send 1 packets but receive 0"):
