@@ -135,6 +135,9 @@ def test_check_fits_is_a_lower_bound_and_refuses_early() -> None:
             check_fits(graph, profile, chips=chips - 1)
     with pytest.raises(PartitionError, match=r"at least .*--multiplex-batch"):
         check_fits(sad_shaped_graph(scale=0.1, width=0.25), profile, chips=1)
+    with pytest.raises(PartitionError) as err:  # already multiplexed: not suggested again
+        check_fits(sad_shaped_graph(scale=0.1, width=0.25), profile, chips=1, multiplex_batch=True)
+    assert "multiplex" not in str(err.value) and "--chips N" in str(err.value)
 
 
 def test_weight_sharing_saves_cores() -> None:

@@ -69,14 +69,19 @@ def no_fit(
 
 
 def too_many_chips(
-    cores: int, chips: int, allowed: int, per_chip: int, profile: str, bound: bool = False
-) -> PartitionError:
+    cores: int, chips: int, allowed: int, per_chip: int, profile: str, bound: bool = False,
+    multiplexed: bool = False,
+) -> PartitionError:  # fmt: skip
     """The error for a mapping (or its core lower bound) that needs more chips than allowed."""
     need = "at least " if bound else ""
+    mux = (
+        ""
+        if multiplexed
+        else "time-multiplex the batch axis (`--multiplex-batch`, multiplex_batch=True: the "
+        "images run one after another, that stage's latency times the batch), "
+    )
     return PartitionError(
         f"the model needs {need}{cores:,} cores ({chips:,} chips of {per_chip}) but the "
-        f"{profile} system has at most {allowed:,} chips; time-multiplex the batch axis "
-        "(`--multiplex-batch`, multiplex_batch=True: the images run one after another, that "
-        "stage's latency times the batch), enable weight sharing in the profile, or allow "
-        "more chips (`--chips N`, chips=N)"
+        f"{profile} system has at most {allowed:,} chips; {mux}enable weight sharing in the "
+        "profile, or allow more chips (`--chips N`, chips=N)"
     )

@@ -165,7 +165,9 @@ def check_fits(
     per_chip = max(profile.cores_per_chip or 1, 1)
     n_chips, allowed = math.ceil(need / per_chip), allowed_chips(profile, chips)
     if n_chips > allowed:
-        raise perr.too_many_chips(need, n_chips, int(allowed), per_chip, profile.name, True)
+        raise perr.too_many_chips(
+            need, n_chips, int(allowed), per_chip, profile.name, True, multiplex_batch
+        )
     return need
 
 
@@ -360,7 +362,7 @@ def partition(
     rates = dict(rates or {})
     plan = plan_tilings(graph, profile, strategy, rates, default_rate, multiplex_batch)
     cores = _assign(plan, strategy)
-    counts = chip_count(profile, cores, chips)
+    counts = chip_count(profile, cores, chips, multiplex_batch)
     terms = pair_terms(graph, plan.groups, plan.tilings, rates, default_rate)
     mesh = map_to_mesh(profile, strategy, terms, cores, counts)
     positions = mesh.positions()

@@ -56,8 +56,9 @@ def allowed_chips(profile: HardwareProfile, chips: int | None) -> float:
 
 
 def chip_count(
-    profile: HardwareProfile, cores: Mapping[str, np.ndarray], chips: int | None
-) -> tuple[int, int, int]:
+    profile: HardwareProfile, cores: Mapping[str, np.ndarray], chips: int | None,
+    multiplexed: bool = False,
+) -> tuple[int, int, int]:  # fmt: skip
     """(cores, cores per chip, chips) of an assignment; refuses more chips than allowed.
 
     ``chips`` overrides the profile's system size (``chips`` or ``system.max_chips``).
@@ -68,7 +69,9 @@ def chip_count(
     n_chips = max(1, math.ceil(n_cores / per_chip))
     allowed = allowed_chips(profile, chips)
     if n_chips > allowed:
-        raise perr.too_many_chips(n_cores, n_chips, int(allowed), per_chip, profile.name)
+        raise perr.too_many_chips(
+            n_cores, n_chips, int(allowed), per_chip, profile.name, multiplexed=multiplexed
+        )
     return n_cores, per_chip, n_chips
 
 
