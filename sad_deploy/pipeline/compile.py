@@ -25,7 +25,7 @@ from sad_deploy.denormals import flushed_denormals
 from sad_deploy.errors import SadDeployError
 from sad_deploy.executor import RunResult, run
 from sad_deploy.hwprofile import HardwareProfile, load_profile
-from sad_deploy.ir import LIF, Graph, Heaviside
+from sad_deploy.ir import Graph
 from sad_deploy.partition import Placement, check_fits, partition
 from sad_deploy.passes import DEFAULT_PIPELINE, pass_name, run_passes
 from sad_deploy.pipeline.estimate import Estimates, estimate_plan, layer_rows
@@ -47,7 +47,12 @@ from sad_deploy.pipeline.sections import (
     plan_section,
 )
 from sad_deploy.pipeline.stages import Advance, Observer, Silent, StageLog
-from sad_deploy.quant.diagnostics import FloatReference, QuantizedOutcome, report_from
+from sad_deploy.quant.diagnostics import (
+    FloatReference,
+    QuantizedOutcome,
+    report_from,
+    report_neurons,
+)
 from sad_deploy.quantize import QuantizedGraph, QuantReport, quantize_graph
 from sad_deploy.report.model import (
     CompileReport,
@@ -305,8 +310,7 @@ def _lower(
     log.record("fit", "ok", f"at least {bound:,} cores")
     with log.stage("calibrate", "float runs on the scene (unfolded, folded)") as advance:
         meter = CalibrationMeter(graph, inputs)
-        neurons = {n.name for n in graph if isinstance(n.op, LIF | Heaviside)}
-        ref = FloatReference(graph, neurons)
+        ref = FloatReference(graph, report_neurons(graph))
         total = len(graph.nodes)
         nodes = _Counter(total, advance)
         effect = measure_fold(passed, graph, inputs, (meter.see, ref.see, nodes.see))

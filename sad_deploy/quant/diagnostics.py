@@ -155,10 +155,9 @@ _OUTPUTS = ("segmentation", "final_traj")
 """Output keys whose float and quantized values the report compares."""
 
 
-def report_neurons(qgraph: QuantizedGraph, folded: Graph) -> set[str]:
+def report_neurons(graph: Graph) -> set[str]:
     """The neuron nodes whose spikes the report compares (LIF and Heaviside nodes)."""
-    present = {n.name for n in qgraph.graph.nodes}
-    return {n.name for n in folded.nodes if isinstance(n.op, LIF | Heaviside)} & present
+    return {n.name for n in graph.nodes if isinstance(n.op, LIF | Heaviside)}
 
 
 @dataclass(frozen=True, slots=True)
@@ -181,7 +180,7 @@ def quantization_report(
     run is compared with them node by node, so no run records every value.
     """
     folded = fold_batchnorm(float_graph)
-    neurons = report_neurons(qgraph, folded)
+    neurons = report_neurons(folded) & {n.name for n in qgraph.graph.nodes}
     ref = FloatReference.run(folded, inputs, neurons)
     mismatches: dict[str, float] = {}
 
