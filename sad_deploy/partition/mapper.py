@@ -84,6 +84,12 @@ class _CoarserConsumers(Exception):
         self.error = error
 
 
+def _found(graph: Graph, multiplex_batch: bool) -> list[NeuronGroup]:
+    """The graph's neuron groups; multiplexed, each holds one image of the batch."""
+    found = list(find_groups(graph).groups)
+    return [replace(g, view=(1, *g.view[1:])) for g in found] if multiplex_batch else found
+
+
 def plan_tilings(
     graph: Graph,
     profile: HardwareProfile,
@@ -99,9 +105,7 @@ def plan_tilings(
     the optimized strategy would (coarser) and the plan is redone, so the baseline maps
     wherever the optimized strategy does.
     """
-    found = list(find_groups(graph).groups)
-    if multiplex_batch:
-        found = [replace(g, view=(1, *g.view[1:])) for g in found]
+    found = _found(graph, multiplex_batch)
     coarse: set[str] = set()
     while True:
         try:
@@ -153,9 +157,7 @@ def check_fits(
     Raises:
         PartitionError: even the lower bound needs more chips than the system has.
     """
-    found = list(find_groups(graph).groups)
-    if multiplex_batch:
-        found = [replace(g, view=(1, *g.view[1:])) for g in found]
+    found = _found(graph, multiplex_batch)
     host = _host_groups(graph, found, profile)
     ctx = _split_context(graph, found, host, profile, {}, DEFAULT_RATE, {})
     on_core = [g.name for g in found if g.name not in host]
