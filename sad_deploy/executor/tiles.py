@@ -125,7 +125,7 @@ class Router:
                 self.units.append(unit)
                 src_c.append(s_core)
                 dst_c.append(d_core)
-        self.exp = _explicit_pairs(src, coords, dests, masks, explicit, shape)
+        self.exp = _explicit_pairs(src, coords, dests, masks, explicit)
         if self.exp is not None:
             src_c.append(self.exp[2])
             dst_c.append(self.exp[3])
@@ -205,16 +205,9 @@ def _unit(src: SliceTable, dst: SliceTable, coords: list[np.ndarray], axes: list
     return _Unit(tuple(js), keep), src.cores[s_flat[keep]], d_core[keep]
 
 
-def _union(reads: list[np.ndarray], numel: int) -> np.ndarray:
-    """Sorted union of sorted, duplicate-free flat index sets over ``numel`` elements."""
-    if len(reads) == 1:
-        return reads[0]
-    if sum(len(r) for r in reads) * 8 < numel:  # small sets: a sort beats a full-size mask
-        return np.unique(np.concatenate(reads))
-    mask = np.zeros(numel, dtype=bool)
-    for r in reads:
-        mask[r] = True
-    return np.flatnonzero(mask)
+def _union(reads: list[np.ndarray]) -> np.ndarray:
+    """Sorted union of sorted, duplicate-free flat index sets."""
+    return reads[0] if len(reads) == 1 else unique_inverse(np.concatenate(reads))[0]
 
 
 def _explicit_reads(dests: Dests, masks: list[list[list[np.ndarray]]],
@@ -231,7 +224,7 @@ def _explicit_reads(dests: Dests, masks: list[list[list[np.ndarray]]],
 
 def _explicit_pairs(
     src: SliceTable, coords: list[np.ndarray], dests: Dests,
-    masks: list[list[list[np.ndarray]]], explicit: np.ndarray, shape: tuple[int, ...],
+    masks: list[list[list[np.ndarray]]], explicit: np.ndarray,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:  # fmt: skip
     """(element, entry) pairs of the explicit cores and each entry's (src core, dst core).
 
@@ -241,22 +234,18 @@ def _explicit_pairs(
     """
     if not len(explicit):
         return None
-    view = _view(shape)
     src_tile = _flat([c.reshape([-1 if b == a else 1 for b in range(4)])
                       for a, c in enumerate(coords)], src.grid).reshape(-1)  # fmt: skip
-    numel, n_src = int(np.prod(view)), len(src.cores)
     elems, entries, s_cores, d_cores = [], [], [], []
     n_entries = 0
     for core, reads in sorted(_explicit_reads(dests, masks, explicit).items()):
-        elem = _union(reads, numel)
-        tile = src_tile[elem]
-        hit = np.bincount(tile, minlength=n_src) > 0
-        rank = np.cumsum(hit) - 1
+        elem = _union(reads)
+        tiles, entry = unique_inverse(src_tile[elem])
         elems.append(elem)
-        entries.append(n_entries + rank[tile])
-        s_cores.append(src.cores[np.flatnonzero(hit)])
-        d_cores.append(np.full(int(hit.sum()), core, dtype=np.int64))
-        n_entries += int(hit.sum())
+        entries.append(n_entries + entry)
+        s_cores.append(src.cores[tiles])
+        d_cores.append(np.full(len(tiles), core, dtype=np.int64))
+        n_entries += len(tiles)
     if not elems:
         empty = np.zeros(0, dtype=np.int64)
         return empty, empty, empty, empty

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
 
@@ -16,7 +15,7 @@ from sad_deploy.partition.bound import lower_bound
 from sad_deploy.partition.choose import choose_tile, fewest_parts, psum_bits
 from sad_deploy.partition.groups import NeuronGroup, find_groups
 from sad_deploy.partition.hypergraph import PairTerm, pair_terms, traffic_costs
-from sad_deploy.partition.mesh import MeshMapping, allowed_chips, chip_count, map_to_mesh
+from sad_deploy.partition.mesh import MeshMapping, chip_count, chips_needed, map_to_mesh
 from sad_deploy.partition.pack import packed_cores
 from sad_deploy.partition.place import SliceInfo, sequential_cores
 from sad_deploy.partition.placement import Placement, SliceTable, Traffic
@@ -162,14 +161,7 @@ def check_fits(
     ctx = _split_context(graph, found, host, profile, {}, DEFAULT_RATE, {})
     on_core = [g.name for g in found if g.name not in host]
     need = lower_bound(graph, {g.name: g for g in found}, on_core, ctx)
-    if profile.is_unconstrained:
-        return need
-    per_chip = max(profile.cores_per_chip or 1, 1)
-    n_chips, allowed = math.ceil(need / per_chip), allowed_chips(profile, chips)
-    if n_chips > allowed:
-        raise perr.too_many_chips(
-            need, n_chips, int(allowed), per_chip, profile.name, True, multiplex_batch
-        )
+    chips_needed(profile, need, chips, multiplex_batch, bound=True)
     return need
 
 

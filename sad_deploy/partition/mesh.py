@@ -55,24 +55,33 @@ def allowed_chips(profile: HardwareProfile, chips: int | None) -> float:
     return float(max_chips.v) if max_chips is not None else math.inf
 
 
-def chip_count(
-    profile: HardwareProfile, cores: Mapping[str, np.ndarray], chips: int | None,
-    multiplexed: bool = False,
-) -> tuple[int, int, int]:  # fmt: skip
-    """(cores, cores per chip, chips) of an assignment; refuses more chips than allowed.
+def chips_needed(
+    profile: HardwareProfile, n_cores: int, chips: int | None, multiplexed: bool = False,
+    bound: bool = False,
+) -> tuple[int, int]:  # fmt: skip
+    """(cores per chip, chips) that ``n_cores`` cores take; refuses more chips than allowed.
 
-    ``chips`` overrides the profile's system size (``chips`` or ``system.max_chips``).
+    ``chips`` overrides the profile's system size (``chips`` or ``system.max_chips``);
+    ``bound`` says that ``n_cores`` is a lower bound (the error then says "at least").
     """
-    n_cores = 1 + max((int(c.max()) for c in cores.values() if len(c)), default=-1)
     per_chip = n_cores if profile.is_unconstrained else (profile.cores_per_chip or 1)
     per_chip = max(per_chip, 1)
     n_chips = max(1, math.ceil(n_cores / per_chip))
     allowed = allowed_chips(profile, chips)
     if n_chips > allowed:
         raise perr.too_many_chips(
-            n_cores, n_chips, int(allowed), per_chip, profile.name, multiplexed=multiplexed
+            n_cores, n_chips, int(allowed), per_chip, profile.name, bound, multiplexed
         )
-    return n_cores, per_chip, n_chips
+    return per_chip, n_chips
+
+
+def chip_count(
+    profile: HardwareProfile, cores: Mapping[str, np.ndarray], chips: int | None,
+    multiplexed: bool = False,
+) -> tuple[int, int, int]:  # fmt: skip
+    """(cores, cores per chip, chips) of an assignment (``chips_needed``)."""
+    n_cores = 1 + max((int(c.max()) for c in cores.values() if len(c)), default=-1)
+    return (n_cores, *chips_needed(profile, n_cores, chips, multiplexed))
 
 
 def _geometry(
