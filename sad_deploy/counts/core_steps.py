@@ -12,7 +12,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sad_deploy.counts.ops import _FIELD_INDEX, FIELD_NAMES, OpCounts
+from sad_deploy.counts.columns import Columns
+from sad_deploy.counts.ops import FIELD_NAMES, OpCounts
 
 
 @dataclass(frozen=True, slots=True)
@@ -26,7 +27,7 @@ class CoreSteps:
     cores: np.ndarray
     core_index: np.ndarray
     step: np.ndarray
-    rows: np.ndarray
+    cols: Columns
     n_steps: int
 
     @classmethod
@@ -37,7 +38,7 @@ class CoreSteps:
         step = np.asarray([s for _, s, _ in items], dtype=np.int64)
         rows = np.asarray([r for _, _, r in items], dtype=np.int64).reshape(-1, len(FIELD_NAMES))
         cores, index = np.unique(core, return_inverse=True)
-        return cls(cores, index.reshape(-1), step, rows, n_steps)
+        return cls(cores, index.reshape(-1), step, Columns.of_rows(rows), n_steps)
 
     @classmethod
     def of_rows(cls, per_core_steps: Mapping[int, Sequence[OpCounts]]) -> CoreSteps:
@@ -55,18 +56,15 @@ class CoreSteps:
             return steps
         cores = np.asarray(sorted([*steps.cores.tolist(), *missing]), dtype=np.int64)
         index = np.searchsorted(cores, steps.cores[steps.core_index])
-        return cls(cores, index, steps.step, steps.rows, n_steps)
+        return cls(cores, index, steps.step, steps.cols, n_steps)
 
     def column(self, name: str) -> np.ndarray:
         """One field over the cells (int64)."""
-        return self.rows[:, _FIELD_INDEX[name]]
+        return self.cols.column(name).astype(np.int64)
 
     def total(self) -> OpCounts:
         """Field-wise sum over every cell (exact Python ints)."""
-        sums = self.rows.sum(axis=0, dtype=np.int64).tolist() if len(self.rows) else None
-        if sums is None:
-            return OpCounts()
-        return OpCounts(**dict(zip(FIELD_NAMES, (int(v) for v in sums), strict=True)))
+        return self.cols.total()
 
 
 __all__ = ["CoreSteps"]

@@ -2,10 +2,15 @@
 input-channel parts).
 
 Element splits and routing tables are built once per node on first use (``tiles``); counts
-of all time steps of a node are then a few array reductions.
+of all time steps of a node are then a few array reductions. Only the latest node's are kept:
+the executor asks for each node's while it runs that node, and at official size on a
+4.6 M-core placement the tables of all nodes would hold GBs.
 """
 
 from __future__ import annotations
+
+from collections.abc import Callable
+from typing import TypeVar
 
 from sad_deploy.counts import CoreId
 from sad_deploy.executor.parts import PartCounter
@@ -16,6 +21,16 @@ from sad_deploy.executor.tiles import Router, router_dests
 from sad_deploy.hwprofile import HardwareProfile
 from sad_deploy.ir import Graph
 from sad_deploy.partition import Placement, find_groups
+
+T = TypeVar("T")
+
+
+def _latest(cache: dict[str, T], node: str, build: Callable[[str], T]) -> T:
+    """``build(node)``, kept until another node is asked for."""
+    if node not in cache:
+        cache.clear()
+        cache[node] = build(node)
+    return cache[node]
 
 
 class PlacedSites:
@@ -49,20 +64,17 @@ class PlacedSites:
 
     def splitter(self, node: str) -> Splitter | None:
         """Per-core sums of a placed neuron or synapse node's per-element counts."""
-        if node not in self._splitters:
-            group = self._group(node)
-            self._splitters[node] = (
-                None
-                if group is None
-                else Splitter.of(self.graph, node, self.tables[group], self.groups[group])
-            )
-        return self._splitters[node]
+        return _latest(self._splitters, node, self._build_splitter)
+
+    def _build_splitter(self, node: str) -> Splitter | None:
+        group = self._group(node)
+        if group is None:
+            return None
+        return Splitter.of(self.graph, node, self.tables[group], self.groups[group])
 
     def router(self, node: str) -> Router | None:
         """Routing of a placed neuron group's spikes (None: it sends no packets)."""
-        if node not in self._routers:
-            self._routers[node] = self._build(node)
-        return self._routers[node]
+        return _latest(self._routers, node, self._build)
 
     def _build(self, node: str) -> Router | None:
         if self._group(node) != node:
@@ -74,9 +86,7 @@ class PlacedSites:
 
     def parts(self, node: str) -> PartCounter | None:
         """Per-part counts of a synapse op of a group split by input channel (None: unsplit)."""
-        if node not in self._parts:
-            self._parts[node] = self._build_parts(node)
-        return self._parts[node]
+        return _latest(self._parts, node, self._build_parts)
 
     def _build_parts(self, node: str) -> PartCounter | None:
         group = self._group(node)

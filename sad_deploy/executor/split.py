@@ -11,10 +11,13 @@ per-output tensor either (``conv_tile_events``):
     AC[d] = sum_{n,c,h,w} nz[n,c,h,w] G_0[d0,n] sum_{u,v} Wd[d1,c,u,v] A_h[d2,u,h] A_w[d3,v,w]
 
 with Wd the non-zero weights from input channel c at tap (u, v) into output channels of
-coordinate d1, and A_h[d2, u, h] = 1 when an output row of coordinate d2 reads row h at tap u.
+coordinate d1, and A_h[d2, u, h] = 1 when an output row of coordinate d2 reads row h at tap u
+(applied as one gather-and-add per tap, ``_Taps``).
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
 import torch
@@ -105,17 +108,43 @@ class Splitter:
         acc.add_block(node, cores, at, **{k: v.reshape(-1) for k, v in values.items()})
 
 
-def _tap_hits(onehot: torch.Tensor, size_in: int, k: int, stride: int, pad: int, dil: int
-              ) -> torch.Tensor:  # fmt: skip
-    """A[d, u, p] = 1 when an output position of coordinate d reads input p at tap u."""
-    g, size_out = onehot.shape
-    out = torch.zeros(g, k, size_in, dtype=torch.float64)
-    i = torch.arange(size_out)
-    for u in range(k):
-        p = i * stride - pad + u * dil
-        ok = (p >= 0) & (p < size_in)
-        out[:, u, p[ok]] = onehot[:, ok]  # i -> p is injective for one tap
-    return out
+@dataclass(frozen=True, slots=True)
+class _Taps:
+    """Along one conv axis: for tap u, the outputs ``out_at[u]`` of a tile coordinate read the
+    inputs ``read_at[u]``; their sums go to row ``slot[u]`` = coordinate * k + u."""
+
+    k: int
+    groups: int
+    read_at: tuple[torch.Tensor, ...]
+    slot: tuple[torch.Tensor, ...]
+
+    @classmethod
+    def of(cls, onehot: torch.Tensor, size_in: int, k: int, stride: int, pad: int, dil: int
+           ) -> _Taps:  # fmt: skip
+        g, size_out = onehot.shape
+        held = onehot.sum(0) > 0
+        coord = onehot.argmax(0)
+        i = torch.arange(size_out)
+        reads, slots = [], []
+        for u in range(k):
+            p = i * stride - pad + u * dil
+            ok = held & (p >= 0) & (p < size_in)
+            reads.append(p[ok])
+            slots.append(coord[ok] * k + u)
+        return cls(k, g, tuple(reads), tuple(slots))
+
+    def sums(self, y: torch.Tensor, dim: int) -> torch.Tensor:
+        """y with axis ``dim`` (inputs) replaced by the g * k (coordinate, tap) sums.
+
+        An index_add per tap touches each output once; the 0/1 matrix product it replaces
+        costs (tile coordinates) times more, which on a 4.6 M-core placement is most of a run.
+        """
+        shape = list(y.shape)
+        shape[dim] = self.groups * self.k
+        out = torch.zeros(shape, dtype=y.dtype)
+        for read, slot in zip(self.read_at, self.slot, strict=True):
+            out.index_add_(dim, slot, y.index_select(dim, read))
+        return out
 
 
 class ConvTileEvents:
@@ -140,8 +169,8 @@ class ConvTileEvents:
             wd = wd * own.to(torch.float64)[:, None, :, None]
         self.parts = wd.shape[0]
         self.wd = wd.reshape(self.parts * g1.shape[0], c_in * kh * kw)
-        self.a_h = _tap_hits(g2, h, kh, op.stride[0], op.padding[0], op.dilation[0])
-        self.a_w = _tap_hits(g3, w, kw, op.stride[1], op.padding[1], op.dilation[1])
+        self.a_h = _Taps.of(g2, h, kh, op.stride[0], op.padding[0], op.dilation[0])
+        self.a_w = _Taps.of(g3, w, kw, op.stride[1], op.padding[1], op.dilation[1])
         self.g0 = None if split.identity[0] else g0
         self.split = split
 
@@ -153,10 +182,8 @@ class ConvTileEvents:
         if self.g0 is not None:
             y = _along(y, 1, self.g0)
         t, n0, c = steps, y.shape[1], y.shape[2]
-        g2, kh, _ = self.a_h.shape
-        g3, kw, _ = self.a_w.shape
-        y = y.transpose(3, 4) @ self.a_h.reshape(-1, self.a_h.shape[2]).T  # (t,n0,c,W,g2*kh)
-        y = y.transpose(3, 4) @ self.a_w.reshape(-1, self.a_w.shape[2]).T  # (t,n0,c,g2kh,g3kw)
+        g2, kh, g3, kw = self.a_h.groups, self.a_h.k, self.a_w.groups, self.a_w.k
+        y = self.a_w.sums(self.a_h.sums(y, 3), 4)  # (t, n0, c, g2*kh, g3*kw)
         y = y.reshape(t, n0, c, g2, kh, g3, kw).permute(0, 1, 3, 5, 2, 4, 6)
         ac = y.reshape(t * n0 * g2 * g3, -1) @ self.wd.T  # (t*n0*g2*g3, parts*g1)
         ac = ac.reshape(t, n0, g2, g3, self.parts, -1).permute(0, 4, 1, 5, 2, 3)
