@@ -115,7 +115,7 @@ def concat(parts: Sequence[Columns]) -> Columns:
 def group_sums(inverse: np.ndarray, groups: int, cols: Columns) -> Columns:
     """Per-group field sums: record i goes to group ``inverse[i]``."""
     if cols.max_total() < FLOAT_EXACT:  # bincount's float64 sums are then exact
-        sums = {f: np.rint(np.bincount(inverse, weights=c, minlength=groups)).astype(np.int64)
+        sums = {f: narrow(np.rint(np.bincount(inverse, weights=c, minlength=groups)))
                 for f, c in cols.fields.items()}  # fmt: skip
         return Columns.of(groups, sums)
     order = np.argsort(inverse, kind="stable")
@@ -126,8 +126,18 @@ def group_sums(inverse: np.ndarray, groups: int, cols: Columns) -> Columns:
 
 
 def merge(codes: np.ndarray, cols: Columns) -> tuple[np.ndarray, Columns]:
-    """Sorted unique int64 ``codes`` and the field sums of the records of each."""
+    """Sorted unique int64 ``codes`` and the field sums of the records of each.
+
+    One stable sort and int64 ``reduceat`` sums: about 24 bytes per record besides the
+    columns (``np.unique`` with an inverse and float64 bincounts would take twice that).
+    """
     if not len(codes):
         return codes.astype(np.int64), cols
-    uniq, inverse = np.unique(codes, return_inverse=True)
-    return uniq, group_sums(inverse.reshape(-1), len(uniq), cols)
+    order = np.argsort(codes, kind="stable")
+    ordered = codes[order]
+    starts = np.flatnonzero(np.r_[True, ordered[1:] != ordered[:-1]])
+    uniq = ordered[starts]
+    del ordered
+    sums = {f: narrow(np.add.reduceat(c[order], starts, dtype=np.int64))
+            for f, c in cols.fields.items()}  # fmt: skip
+    return uniq.astype(np.int64, copy=False), Columns.of(len(uniq), sums)
