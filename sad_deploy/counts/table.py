@@ -8,7 +8,7 @@ has ~10^8 cells. Sums beyond int64 fall back to exact Python-int dictionaries.
 from __future__ import annotations
 
 from collections import defaultdict
-from collections.abc import Iterable, Iterator, Mapping
+from collections.abc import Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from types import MappingProxyType
 from typing import Any
@@ -149,6 +149,21 @@ class CountTable:
             cols = Columns.of_rows(np.asarray(rows, dtype=np.int64).reshape(-1, len(FIELD_NAMES)))
         cores, index = np.unique(core, return_inverse=True)
         return CoreSteps(cores, index.reshape(-1), step, cols, steps)
+
+    def core_fields(self, cores: np.ndarray, names: Sequence[str]) -> dict[str, np.ndarray]:
+        """Per-core totals of fields ``names`` for each of ``cores`` (0 where a core has none)."""
+        cores = np.asarray(cores, dtype=np.int64)
+        view = self.by_core
+        if not isinstance(view, CodedView):
+            rows = [view.get(int(c), ZERO) for c in cores.tolist()]
+            return {f: np.asarray([getattr(r, f) for r in rows], dtype=np.int64) for f in names}
+        if not len(view.codes):
+            return {f: np.zeros(len(cores), dtype=np.int64) for f in names}
+        codes = cores + 1  # by_core's code of core c is c + 1 (0: the host)
+        at = np.minimum(np.searchsorted(view.codes, codes), len(view.codes) - 1)
+        hit = view.codes[at] == codes
+        cols = view.columns
+        return {f: np.where(hit, cols.column(f)[at], 0).astype(np.int64) for f in names}
 
     def _steps_at_least(self, n_steps: int | None) -> int:
         steps = self.n_steps if n_steps is None else n_steps

@@ -20,6 +20,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
 
+import numpy as np
 from pydantic import BaseModel, Field, PrivateAttr, StrictStr, ValidationError, model_validator
 from pydantic_core import PydanticCustomError
 
@@ -261,6 +262,17 @@ class HardwareProfile(BaseModel):
         if mesh.topology != "mesh2d" or mesh.width_tiles is None:
             return (tile, 0)
         return (tile % mesh.width_tiles, tile // mesh.width_tiles)
+
+    def tiles_xy(self, cores: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """`core_xy` of many on-chip cores at once (the abstract chip: (core, 0))."""
+        cores = np.asarray(cores, dtype=np.int64)
+        if self.is_unconstrained:
+            return cores, np.zeros_like(cores)
+        tile = cores // self.chip.cores_per_tile
+        mesh = self.chip.mesh
+        if mesh.topology != "mesh2d" or mesh.width_tiles is None:
+            return tile, np.zeros_like(tile)
+        return tile % mesh.width_tiles, tile // mesh.width_tiles
 
     def tile_hops(self, a: int, b: int) -> tuple[int, int]:
         """(east-west, north-south) hops between cores a and b with dimension-order routing.

@@ -69,6 +69,12 @@ class SliceTable:
             return int(self.cores[flat])
         return int(self.part_cores[flat, part - 1])
 
+    def tile_sizes(self) -> np.ndarray:
+        """Neurons in every tile, in flat (row-major) order: the volumes of ``tile_box``."""
+        per_axis = [np.minimum(np.arange(1, g + 1) * t, s) - np.arange(g) * t
+                    for g, t, s in zip(self.grid, self.tile, self.view, strict=True)]  # fmt: skip
+        return np.einsum("a,b,c,d->abcd", *per_axis).reshape(-1)
+
     def tile_box(self, flat: int) -> tuple[tuple[int, int], ...]:
         """The [lo, hi) box of tile ``flat`` on each axis."""
         idx = []

@@ -184,50 +184,42 @@ class ChipUse:
 
 def chip_use(placement: Placement, profile: HardwareProfile) -> ChipUse:
     """Largest number of tiles used on one chip, and the chips used."""
-    tiles: dict[int, set[int]] = {}
-    for chip, local in zip(
-        placement.positions.chip.tolist(), placement.positions.local.tolist(), strict=True
-    ):
-        tile = int(local) if profile.is_unconstrained else profile.core_tile(int(local))
-        tiles.setdefault(int(chip), set()).add(tile)
-    most = max((len(t) for t in tiles.values()), default=1)
+    pos = placement.positions
+    tile = pos.local if profile.is_unconstrained else pos.local // profile.chip.cores_per_tile
+    span = int(tile.max(initial=0)) + 1
+    pairs = np.unique(pos.chip.astype(np.int64) * span + tile)
+    most = int(np.bincount(pairs // span).max(initial=1)) if len(pairs) else 1
     return ChipUse(tiles_used=max(most, 1), chips_used=max(placement.chips_used, 1))
 
 
-def _core_loads(placement: Placement) -> tuple[dict[int, int], dict[int, int]]:
-    neurons: dict[int, int] = {}
-    slices: dict[int, int] = {}
-    for table in placement.slices:
-        for flat, core in enumerate(table.cores.tolist()):
-            box = table.tile_box(flat)
-            n = int(np.prod([hi - lo for lo, hi in box]))
-            neurons[core] = neurons.get(core, 0) + n
-            slices[core] = slices.get(core, 0) + 1
-    return neurons, slices
-
-
-def _tile_xy(profile: HardwareProfile, local: int) -> tuple[int, int]:
-    if profile.is_unconstrained:
-        return local, 0
-    return profile.core_xy(local)
+def _core_loads(placement: Placement, cores: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Neurons and neuron-group slices on each of the (sorted) used ``cores``."""
+    held = [t.cores for t in placement.slices]
+    if not held:
+        return np.zeros(len(cores), np.int64), np.zeros(len(cores), np.int64)
+    core = np.concatenate(held)
+    size = np.concatenate([t.tile_sizes() for t in placement.slices])
+    at = np.minimum(np.searchsorted(cores, core), max(len(cores) - 1, 0))
+    mine = cores[at] == core if len(cores) else np.zeros(len(core), bool)
+    neurons = np.bincount(at[mine], weights=size[mine], minlength=len(cores))
+    return np.rint(neurons).astype(np.int64), np.bincount(at[mine], minlength=len(cores))
 
 
 def core_table(placement: Placement, profile: HardwareProfile, counts: CountTable) -> CoreTable:
     """Columns per used core: chip, tile, neurons, slices and the executor's traffic."""
-    neurons, slices = _core_loads(placement)
     pos = placement.positions
-    cores = [int(c) for c in pos.core.tolist()]
-    tiles = [_tile_xy(profile, int(v)) for v in pos.local.tolist()]
-    by_core = [counts.by_core.get(c) for c in cores]
+    neurons, slices = _core_loads(placement, pos.core)
+    tile_x, tile_y = profile.tiles_xy(pos.local)
+    traffic = counts.core_fields(pos.core, ("packets", "ac", "mac_effective"))
     return CoreTable(
-        core=cores,
-        chip=[int(v) for v in pos.chip.tolist()],
-        tile_x=[t[0] for t in tiles],
-        tile_y=[t[1] for t in tiles],
-        neurons=[neurons.get(c, 0) for c in cores],
-        slices=[slices.get(c, 0) for c in cores],
-        packets=[0 if c is None else c.packets for c in by_core],
-        synaptic_events=[0 if c is None else c.ac + c.mac_effective for c in by_core],
+        core=pos.core.tolist(),
+        chip=pos.chip.tolist(),
+        tile_x=tile_x.tolist(),
+        tile_y=tile_y.tolist(),
+        neurons=neurons.tolist(),
+        slices=slices.tolist(),
+        packets=traffic["packets"].tolist(),
+        synaptic_events=(traffic["ac"] + traffic["mac_effective"]).tolist(),
     )
 
 
