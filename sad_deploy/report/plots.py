@@ -95,12 +95,16 @@ class _MeshLayout:
 
 
 def _mesh_image(t: CoreTable, layout: _MeshLayout, values: list[int], n_chips: int) -> np.ndarray:
+    """Per-tile sums of ``values`` (NaN where no core is used), summed over each tile's cores."""
     rows = math.ceil(n_chips / layout.chips_x) * (layout.tiles_y + 1)
-    img = np.full((rows, layout.chips_x * (layout.tiles_x + 1)), np.nan)
-    for chip, tx, ty, v in zip(t.chip, t.tile_x, t.tile_y, values, strict=True):
-        r, c = layout.pixel(chip, tx, ty)
-        img[r, c] = v if np.isnan(img[r, c]) else img[r, c] + v
-    return img
+    width = layout.chips_x * (layout.tiles_x + 1)
+    cy, cx = np.divmod(np.asarray(t.chip, dtype=np.int64), layout.chips_x)
+    r = cy * (layout.tiles_y + 1) + np.asarray(t.tile_y, dtype=np.int64)
+    c = cx * (layout.tiles_x + 1) + np.asarray(t.tile_x, dtype=np.int64)
+    pixel = r * width + c
+    sums = np.bincount(pixel, weights=np.asarray(values, dtype=np.float64), minlength=rows * width)
+    used = np.bincount(pixel, minlength=rows * width) > 0
+    return np.where(used, sums, np.nan).reshape(rows, width)
 
 
 def mesh_figure(report: CompileReport, outputs: Outputs | None = None) -> bytes | None:
