@@ -83,6 +83,7 @@ def _torch_plan(model: Any, sample: dict[str, Any]) -> dict[str, torch.Tensor]:
         out["hdmap"],
         list(sample["command"]),
         sample["target_point"],
+        sample["future_egomotion"][:, :s],
     )
     return {"segmentation": out["segmentation"], "final_traj": plan.final_traj}
 

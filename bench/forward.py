@@ -134,6 +134,7 @@ def main() -> None:
             out["hdmap"],
             list(sample["command"]),
             sample["target_point"],
+            sample["future_egomotion"][:, :s],
         )
         start = time.perf_counter()
         _, final = model.planning(*plan_args)

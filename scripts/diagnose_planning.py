@@ -21,7 +21,8 @@ Per sample it measures (mean L2 over the 6 future points, metres):
 * ``select_end_minus_gt_end``: the selected candidate's last forward coordinate minus the gt's
   (negative: the selection is too slow), with predicted inputs;
 * ``gap_<term>``: that cost term of the selected candidate minus that of the oracle candidate,
-  with predicted inputs (negative: the term favours the selection over the oracle).
+  with predicted inputs (negative: the term favours the selection over the oracle);
+  ``gap_prior``: the same for the ego-motion prior (0 when the head has none).
 
 It prints the means as JSON.
 """
@@ -46,6 +47,7 @@ from sad_deploy.train.schedule import (
     gt_cost_cells,
     gt_occupancy,
     oracle_candidates,
+    past_egomotion,
 )
 
 # Term name -> (clamp range, reader of the term) in CostFunction's order.
@@ -93,9 +95,10 @@ def diagnose_sample(model: SAD, batch: Batch) -> dict[str, float]:
         occupancy = (seg[:, p:].argmax(dim=2) == 1) | (ped[:, p:].argmax(dim=2) == 1)
         commands = list(batch["command"])
         args = (cam, trajs[:, :, 1:], volume[:, p:])
-        pred = model.planning.plan(*args, occupancy, hd, commands, target)
+        ego = past_egomotion(model, batch)
+        pred = model.planning.plan(*args, occupancy, hd, commands, target, ego)
         with_gt = model.planning.plan(
-            *args, gt_occupancy(batch, p), hd_gt.float(), commands, target
+            *args, gt_occupancy(batch, p), hd_gt.float(), commands, target, ego
         )
     future = volume[:, p:]
     cells, cell_size = gt_cost_cells(model, batch)
@@ -104,7 +107,14 @@ def diagnose_sample(model: SAD, batch: Batch) -> dict[str, float]:
     with torch.no_grad():
         ideal_plan, zero_plan = (
             model.planning.plan(
-                cam, trajs[:, :, 1:], v, gt_occupancy(batch, p), hd_gt.float(), commands, target
+                cam,
+                trajs[:, :, 1:],
+                v,
+                gt_occupancy(batch, p),
+                hd_gt.float(),
+                commands,
+                target,
+                ego,
             )
             for v in (ideal, torch.zeros_like(ideal))
         )
@@ -115,6 +125,15 @@ def diagnose_sample(model: SAD, batch: Batch) -> dict[str, float]:
     inputs = (future, occupancy, hd, target)
     chosen = cost_terms(model.planning.cost_function, pred.selected_traj, inputs)
     best = cost_terms(model.planning.cost_function, oracle, inputs)
+    prior = model.planning.ego_prior
+    # The prior's share of the selection (0 without one): selected minus oracle, cost units.
+    gap_prior = (
+        0.0
+        if prior is None
+        else float(
+            prior(pred.selected_traj[:, None, :, :2], ego) - prior(oracle[:, None, :, :2], ego)
+        )
+    )
     return {
         "oracle": _mean_l2(oracle, gt[:, 1:]),
         "select_gt_inputs": _mean_l2(with_gt.selected_traj, gt[:, 1:]),
@@ -127,6 +146,7 @@ def diagnose_sample(model: SAD, batch: Batch) -> dict[str, float]:
         "volume_at_gt": float(at_gt.mean()),
         "select_end_minus_gt_end": float(pred.selected_traj[0, -1, 1] - gt[0, -1, 1]),
         **{f"gap_{name}": chosen[name] - best[name] for name in TERMS},
+        "gap_prior": gap_prior,
     }
 
 

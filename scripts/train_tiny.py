@@ -7,8 +7,11 @@ weights on a held-out synthetic set (another seed, default scene density) and pr
 as JSON. ``--resume`` continues from the last epoch checkpoint in ``--out``. ``--official`` drops
 the recipe's deviations (margin weight 0.5, no imitation warm-up, one lr, clip everything,
 default vehicle density, vehicle class weight 2, no cost-volume target, no oracle refinement).
-``--margin-weight``, ``--costvolume-weight`` and ``--costvolume-radius`` override those recipe
-fields; with ``--init-from W --stages planning:1:LR`` they run a planning fine-tune of W.
+``--margin-weight``, ``--costvolume-weight``, ``--costvolume-radius`` and
+``--oracle-refine / --no-oracle-refine`` override those recipe fields; with ``--init-from W
+--stages planning:1:LR`` they run a planning fine-tune of W. ``--zero-residual`` zeroes the
+planning decoder's last Linear after ``--init-from`` (for weights trained without the config's
+residual refinement, whose decoder outputs absolute positions).
 """
 
 from __future__ import annotations
@@ -83,12 +86,16 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--init-from", type=str, default=None, help="start from these weights")
     for key in OVERRIDABLE:
         parser.add_argument(f"--{key.replace('_', '-')}", type=float, default=None)
+    parser.add_argument("--oracle-refine", action=argparse.BooleanOptionalAction, default=None)
+    parser.add_argument("--zero-residual", action="store_true", help="after --init-from")
     return parser.parse_args(argv)
 
 
 def build_config(args: argparse.Namespace) -> TrainConfig:
     """The TrainConfig of the parsed command line: recipe (or official), then overrides."""
     overrides = {key: getattr(args, key) for key in OVERRIDABLE if getattr(args, key) is not None}
+    if args.oracle_refine is not None:
+        overrides["oracle_refine"] = args.oracle_refine
     return TrainConfig(
         model="tiny",
         n_train=args.n_train,
@@ -99,6 +106,7 @@ def build_config(args: argparse.Namespace) -> TrainConfig:
         log_every=args.log_every,
         stages=args.stages,
         init_from=args.init_from,
+        zero_residual=args.zero_residual,
         **(({} if args.official else RECIPE) | overrides),
     )
 

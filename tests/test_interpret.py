@@ -67,7 +67,7 @@ def random_inputs(graph: Graph, seed: int = 0, scale: float = 1.0) -> dict[str, 
 
 def test_kernel_table_covers_every_op() -> None:
     assert set(KERNELS) == set(ALL_OPS)
-    assert len(supported_ops()) == 42
+    assert len(supported_ops()) == 43
 
 
 def test_every_op_graph_runs_every_kernel() -> None:

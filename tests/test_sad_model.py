@@ -41,6 +41,8 @@ def _plan_inputs(cfg: SADConfig, out: dict, batch: int, seed: int = 0) -> tuple:
     gt = torch.randn(batch, n_f, 3, generator=g).cumsum(1)
     seg = out["segmentation"].argmax(2) | out["pedestrian"].argmax(2)
     commands = ["LEFT", "RIGHT", "FORWARD"][:batch]
+    # Past ego motion (B, S, 6), read only by the ego-motion prior of the tiny config.
+    ego = torch.randn(batch, s, 6, generator=g) * 0.1
     return (
         out["cam_front"],
         trajs,
@@ -50,6 +52,7 @@ def _plan_inputs(cfg: SADConfig, out: dict, batch: int, seed: int = 0) -> tuple:
         out["hdmap"],
         commands,
         torch.zeros(batch, 2),
+        ego,
     )
 
 
@@ -108,6 +111,7 @@ def test_deterministic_and_batch_equals_single_samples(tiny: SAD) -> None:
             args[5][i : i + 1],
             [args[6][i]],
             args[7][i : i + 1],
+            args[8][i : i + 1],
         )
         torch.testing.assert_close(
             one.final_traj, plan2.final_traj[i : i + 1], rtol=1e-4, atol=1e-4

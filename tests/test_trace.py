@@ -103,6 +103,7 @@ def torch_reference(model: SAD, s: Scene) -> dict[str, torch.Tensor]:
         out["hdmap"],
         [s["command"]],
         s["target_point"],
+        egomotion=s["future_egomotion"][:, :n],
     )
     ref = {k: v for k, v in out.items() if v is not None}
     ref.update(final_traj=plan.final_traj, selected_traj=plan.selected_traj)

@@ -28,6 +28,7 @@ from sad_deploy.train.schedule import (
     TrainConfig,
     forward_batch,
     gt_occupancy,
+    past_egomotion,
     planning_task_loss,
     task_losses,
 )
@@ -267,6 +268,7 @@ def test_margin_weight_recombines_the_official_planning_loss(small_data: CachedD
         _field(batch, "hdmap").float(),
         [str(c) for c in batch["command"]],
         _field(batch, "target_point"),
+        egomotion=past_egomotion(model, batch),
     )
     assert torch.allclose(imitation, trajectory_l1_loss(final, gt))
     margin = 2.0 * (official - imitation)

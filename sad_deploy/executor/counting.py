@@ -41,6 +41,7 @@ from sad_deploy.ir import (
     Clamp,
     Conv2d,
     Div,
+    EgoMotionPrior,
     EgoPoseChannels,
     Exp,
     Graph,
@@ -257,6 +258,12 @@ def _trajectory_cost(g: Graph, n: Node) -> int:
     return b * m * t * (5 * 2 * cells + 20)
 
 
+def _ego_motion_prior(g: Graph, n: Node) -> int:
+    """Per (candidate, future step): 2 subtractions, 2 squares, an add, a sqrt and the sum."""
+    b, m, t, _ = g.meta(n.inputs[0]).shape
+    return b * m * t * 7
+
+
 #: Op type -> FLOPs of one step when the op runs on the host (absent types: 0).
 HOST_FLOPS: Mapping[type[Op], FlopFn] = MappingProxyType(
     {
@@ -267,6 +274,7 @@ HOST_FLOPS: Mapping[type[Op], FlopFn] = MappingProxyType(
         TemporalFusion: _per_out(2),
         EgoPoseChannels: lambda g, n: 0,
         TrajectoryCost: _trajectory_cost,
+        EgoMotionPrior: _ego_motion_prior,
         TrajectorySelect: lambda g, n: math.prod(g.meta(n.inputs[1]).shape),
         Add: _per_out(1),
         Sub: _per_out(1),

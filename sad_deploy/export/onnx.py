@@ -6,12 +6,13 @@ model uses standard ONNX ops only. Tensors carry the time axis first: an IR valu
 per-step shape S and T steps is the ONNX tensor (T, *S).
 
 Every op type of the IR has an entry (the host ops too: BEVSplat's voxel pooling in
-``onnx_splat``, the ST-P3 TrajectoryCost in ``onnx_cost``), so the tiny SAD graph exports
-whole. A node that ONNX cannot express (no entry, or an exporter that raises
-``ExportError``: BatchNorm on float64, Sub or Div of bools, BEVSplat over several z cells) cuts
-the graph: the cut node's value becomes a model input named after the node, and the values it
-reads become model outputs named after those values, so a host computes the cut op between two
-runs (or feeds recorded values). The report lists each cut with its reason.
+``onnx_splat``, the ST-P3 TrajectoryCost in ``onnx_cost``, the opt-in EgoMotionPrior in
+``onnx_prior``), so the tiny SAD graph exports whole. A node that ONNX cannot express (no
+entry, or an exporter that raises ``ExportError``: BatchNorm on float64, Sub or Div of bools,
+BEVSplat over several z cells) cuts the graph: the cut node's value becomes a model input
+named after the node, and the values it reads become model outputs named after those values,
+so a host computes the cut op between two runs (or feeds recorded values). The report lists
+each cut with its reason.
 """
 
 from __future__ import annotations
@@ -23,12 +24,12 @@ import onnx
 from onnx import helper
 
 from sad_deploy.errors import ExportError
-from sad_deploy.export import onnx_cost, onnx_layout, onnx_nn, onnx_splat
+from sad_deploy.export import onnx_cost, onnx_layout, onnx_nn, onnx_prior, onnx_splat
 from sad_deploy.export.onnx_emit import ExportFn, OnnxEmitter, held_shape, value_info
 from sad_deploy.export.report import CutNode, ExportReport
 from sad_deploy.ir.graph import Graph, Node
 from sad_deploy.ir.ops_base import Op
-from sad_deploy.ir.ops_host import BEVSplat, TrajectoryCost
+from sad_deploy.ir.ops_host import BEVSplat, EgoMotionPrior, TrajectoryCost
 from sad_deploy.ir.tensor import TensorMeta
 from sad_deploy.ir.verify import verify
 
@@ -38,6 +39,7 @@ ONNX_EXPORTERS: Mapping[type[Op], ExportFn] = {
     **onnx_layout.EXPORTERS,
     BEVSplat: onnx_splat.bev_splat,
     TrajectoryCost: onnx_cost.trajectory_cost,
+    EgoMotionPrior: onnx_prior.ego_motion_prior,
 }
 
 #: Opsets the exporter emits (ReduceMean/Split/Squeeze take axes as inputs from 18 on).

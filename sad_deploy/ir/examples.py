@@ -28,6 +28,7 @@ from sad_deploy.ir.ops import (
     Constant,
     Conv2d,
     Div,
+    EgoMotionPrior,
     EgoPoseChannels,
     Exp,
     Expand,
@@ -173,6 +174,8 @@ def _plan_stage(b: GraphBuilder, rng: np.random.Generator, bev: str) -> None:
     cost = TrajectoryCost(x_bound=(-2.0, 2.0, 1.0), y_bound=(-2.0, 2.0, 1.0))
     ins = ["trajectories", volume, occupancy, divider, drivable, "target"]
     total = b.add("cost", cost, ins)
+    prior = b.add("prior", EgoMotionPrior(weight=2.0), ["trajectories", "past_egomotion"])
+    total = b.add("cost_prior", Add(), [total, prior])
     best = b.add("select", TrajectorySelect(), ["trajectories", total])
     b.output("plan", best)
     flat = b.add("flat", Reshape(shape=(1, 4)), [best])
@@ -190,6 +193,7 @@ def every_op_graph(seed: int = 0) -> Graph:
     b.input("egomotion", TensorMeta((1, 1, 6), _F32, "real"))
     b.input("trajectories", TensorMeta((1, 5, 2, 2), _F32, "real"))
     b.input("target", TensorMeta((1, 2), _F32, "real"))
+    b.input("past_egomotion", TensorMeta((1, 2, 6), _F32, "real"))
     b.input("h0", TensorMeta((1, 4), _F32, "real"))
     rates = _snn_stage(b, rng)
     b.output("rates", rates)

@@ -17,6 +17,7 @@ from sad_deploy.ir.ops_base import Bound, Op
 from sad_deploy.ir.ops_host import (
     ArgMax,
     BEVSplat,
+    EgoMotionPrior,
     EgoPoseChannels,
     OuterProduct,
     Softmax,
@@ -148,6 +149,25 @@ def _trajectory_cost(op: TrajectoryCost, inputs: Metas, params: Params) -> Tenso
     return TensorMeta((b, m), volume.dtype, "real", 1)
 
 
+def _ego_motion_prior(op: EgoMotionPrior, inputs: Metas, params: Params) -> TensorMeta:
+    arity(op, inputs, 2)
+    _untimed(op, inputs)
+    trajs, ego = inputs
+    rank(op, trajs, (4,), "trajectories")
+    b, m, t, _ = trajs.shape
+    _expect(op, "trajectories", trajs, (b, m, t, 2))
+    rank(op, ego, (3,), "egomotion")
+    _expect(op, "egomotion", ego, (b, None, 6))
+    if ego.shape[1] < 2:
+        fail(
+            f"EgoMotionPrior egomotion has {ego.shape[1]} frame(s); the last past step needs 2",
+            "pass future_egomotion[:, :S] of a model with time_receptive_field >= 2",
+        )
+    if op.mode not in op.MODES:
+        fail(f"EgoMotionPrior.mode={op.mode!r} is unknown", f"use one of {list(op.MODES)}")
+    return TensorMeta((b, m), trajs.dtype, "real", 1)
+
+
 def _trajectory_select(op: TrajectorySelect, inputs: Metas, params: Params) -> TensorMeta:
     arity(op, inputs, 2)
     _untimed(op, inputs)
@@ -166,5 +186,6 @@ RULES: dict[type[Op], InferFn] = {
     TemporalFusion: _temporal_fusion,
     EgoPoseChannels: _ego_pose,
     TrajectoryCost: _trajectory_cost,
+    EgoMotionPrior: _ego_motion_prior,
     TrajectorySelect: _trajectory_select,
 }

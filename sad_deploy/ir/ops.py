@@ -32,6 +32,7 @@ from sad_deploy.ir.ops_elementwise import (
 from sad_deploy.ir.ops_host import (
     ArgMax,
     BEVSplat,
+    EgoMotionPrior,
     EgoPoseChannels,
     OuterProduct,
     Softmax,
@@ -101,6 +102,7 @@ ALL_OPS: tuple[type[Op], ...] = (
     TemporalFusion,
     EgoPoseChannels,
     TrajectoryCost,
+    EgoMotionPrior,
     TrajectorySelect,
 )
 
@@ -127,6 +129,7 @@ __all__ = [
     "Constant",
     "Conv2d",
     "Div",
+    "EgoMotionPrior",
     "EgoPoseChannels",
     "ElementwiseOp",
     "Exp",

@@ -110,3 +110,20 @@ class TrajectorySelect(HostOp):
 
     y[b] = trajectories[b, argmin_m cost[b, m]] (first minimum on ties).
     """
+
+
+@dataclass(frozen=True, slots=True)
+class EgoMotionPrior(HostOp):
+    """Distance of M candidates to the extrapolated past ego motion; output (B, M) real.
+
+    Inputs: trajectories (B, M, T, 2) metric (x lateral right, y forward), egomotion (B, S, 6)
+    of the past frames (S >= 2; row S-2 is the last past step, row S-1 is not read).
+    y[b, m] = weight * sum_t ||traj[b, m, t] - p[b, t]||_2, p the planar extrapolation of the
+    last past step: ``mode`` "cv" (straight on at its speed) or "ctrv" (the step repeated,
+    constant yaw rate); see ``sad.motion_prior``. A deviation from the official SAD head.
+    """
+
+    MODES: ClassVar[tuple[str, ...]] = ("cv", "ctrv")
+
+    weight: float = 1.0
+    mode: str = "ctrv"

@@ -3,9 +3,10 @@
 BEVSplat calls ``liftsplat.frustum_to_ego`` and ``liftsplat.splat_sequence`` (with discount 0,
 so it returns the per-frame voxel sums; ``0 * y + x == x``), TemporalFusion repeats the model's
 ``fused = fused * discount + frame`` recursion from a zero start, EgoPoseChannels calls
-``liftsplat.egomotion_channels`` and TrajectoryCost builds (and caches) the model's
-``cost.CostFunction``. Host ops take steps-1 tensors (held as (1, *shape)). ``splat_grid`` and
-``cost_function`` are public: the ONNX exporter lowers the same model objects.
+``liftsplat.egomotion_channels``, TrajectoryCost builds (and caches) the model's
+``cost.CostFunction`` and EgoMotionPrior calls ``motion_prior.prior_cost``. Host ops take
+steps-1 tensors (held as (1, *shape)). ``splat_grid`` and ``cost_function`` are public: the
+ONNX exporter lowers the same model objects.
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ from sad_deploy.ir.ops_base import Op
 from sad_deploy.ir.ops_host import (
     ArgMax,
     BEVSplat,
+    EgoMotionPrior,
     EgoPoseChannels,
     OuterProduct,
     Softmax,
@@ -32,6 +34,7 @@ from sad_deploy.sad import cost as sad_cost
 from sad_deploy.sad.config import LiftConfig
 from sad_deploy.sad.geometry import bev_parameters
 from sad_deploy.sad.liftsplat import egomotion_channels, frustum_to_ego, splat_sequence
+from sad_deploy.sad.motion_prior import PriorMode, prior_cost
 
 Inputs = tuple[torch.Tensor, ...]
 
@@ -135,6 +138,13 @@ def _trajectory_cost(op: TrajectoryCost, inputs: Inputs, params: Params) -> torc
     return (cost_fc + cost_fo.sum(dim=-1)).unsqueeze(0)
 
 
+def _ego_motion_prior(op: EgoMotionPrior, inputs: Inputs, params: Params) -> torch.Tensor:
+    """The model's ``motion_prior.prior_cost`` (the planner's prior term, bitwise)."""
+    trajs, ego = inputs[0][0], inputs[1][0]
+    mode: PriorMode = "cv" if op.mode == "cv" else "ctrv"  # inference checked the name
+    return prior_cost(trajs, ego, op.weight, mode).unsqueeze(0)
+
+
 def _trajectory_select(op: TrajectorySelect, inputs: Inputs, params: Params) -> torch.Tensor:
     trajs, cost = inputs[0][0], inputs[1][0]
     best = cost.argmin(dim=-1)  # first minimum on ties, as the op specifies
@@ -149,5 +159,6 @@ KERNELS: dict[type[Op], Kernel] = {
     TemporalFusion: _temporal_fusion,
     EgoPoseChannels: _ego_pose,
     TrajectoryCost: _trajectory_cost,
+    EgoMotionPrior: _ego_motion_prior,
     TrajectorySelect: _trajectory_select,
 }

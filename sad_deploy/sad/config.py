@@ -9,7 +9,7 @@ from __future__ import annotations
 import math
 import os
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
@@ -111,6 +111,16 @@ class PlanningConfig(_Frozen):
     cost: CostConfig = CostConfig()
     ego_length: float = Field(4.084, gt=0)
     ego_width: float = Field(1.85, gt=0)
+    # Deviations from the official head, off by default (models/tiny/MODEL_CARD.md says why).
+    residual_refine: bool = Field(
+        False, description="final point i = selected point i + decoder(h_i) (last Linear zeroed)"
+    )
+    ego_prior_weight: float = Field(
+        0.0, ge=0, description="selection cost += w * sum_t |tau_t - p_t| (m); 0 = official"
+    )
+    ego_prior: Literal["cv", "ctrv"] = Field(
+        "ctrv", description="p_t: constant velocity or constant turn rate of the last past step"
+    )
 
 
 class SADConfig(_Frozen):

@@ -25,6 +25,7 @@ from sad_deploy.sad.liftsplat import (
     make_frustum,
     splat_sequence,
 )
+from sad_deploy.sad.motion_prior import EgoPrior
 from sad_deploy.sad.neurons import reset_neurons
 from sad_deploy.sad.planning import Planning
 
@@ -144,6 +145,8 @@ def _build_planning(cfg: SADConfig) -> Planning:
         ego_width=p.ego_width,
         sample_num=p.sample_num,
         commands=p.commands,
+        residual=p.residual_refine,
+        ego_prior=EgoPrior(p.ego_prior_weight, p.ego_prior) if p.ego_prior_weight > 0 else None,
     )
 
 

@@ -7,6 +7,15 @@
         h_{i+1} = SGRU([x_i; tau_k[i, :2]; target], h_i),   x_{i+1} = W_2 (W_1 h_{i+1} + b_1) + b_2
     final_traj = [x_1 .. x_T] with a zero heading column
 
+Two opt-in deviations (``PlanningConfig``; both off in the official config):
+
+* ``residual``: x_{i+1} = tau_k[i, :2] + W_2 (W_1 h_{i+1} + b_1) + b_2, with W_2, b_2 zeroed at
+  construction, so an untrained head returns the selected candidate (the SGRU learns a
+  correction instead of re-deriving absolute positions from a motion-blind camera feature).
+* ``ego_prior`` (``motion_prior.EgoPrior``): the selection adds w * sum_t |tau_t - p_t| to
+  C_fc + sum_t C_fo, p the extrapolated past ego motion; it needs ``egomotion`` (B, S, 6), the
+  model's ``future_egomotion[:, :S]``. The max-margin loss keeps the official learned cost only.
+
 SGRU (spikingjelly SpikingGRUCell, S = Heaviside 1[u >= 0] with ATan surrogate):
     r = S(W_ir x + b_ir + W_hr h + b_hr),  z = S(W_iz x + b_iz + W_hz h + b_hz)
     n = S(W_in x + b_in + r * (W_hn h + b_hn)),   h' = (1 - z) * n + z * h
@@ -28,6 +37,7 @@ from sad_deploy.errors import ConfigError, DataError
 from sad_deploy.sad.bev_grid import BevGrid, EgoBox
 from sad_deploy.sad.bottleneck import SpikingBottleneck, run_per_sample
 from sad_deploy.sad.cost import CostFunction, CostWeights
+from sad_deploy.sad.motion_prior import EgoPrior
 from sad_deploy.sad.neurons import Heaviside
 
 Bound = tuple[float, float, float]
@@ -64,6 +74,7 @@ class PlanResult:
     selected_traj: torch.Tensor  # (B, T, 3)
     h0: torch.Tensor  # (B, gru_state_size)
     final_traj: torch.Tensor  # (B, T, 3)
+    cost_prior: torch.Tensor | None = None  # (B, N) ego-motion prior, tiled; None when off
 
 
 @dataclass(frozen=True)
@@ -105,6 +116,8 @@ class Planning(nn.Module):
         ego_width: float,
         sample_num: int,
         commands: tuple[str, ...],
+        residual: bool = False,
+        ego_prior: EgoPrior | None = None,
     ) -> None:
         super().__init__()
         if sample_num % len(commands) != 0:
@@ -128,6 +141,17 @@ class Planning(nn.Module):
         self.decoder = nn.Sequential(
             nn.Linear(gru_state_size, gru_state_size), nn.Linear(gru_state_size, 2)
         )
+        self.residual = residual
+        self.ego_prior = ego_prior
+        if residual:
+            self.zero_residual()
+
+    def zero_residual(self) -> None:
+        """Zero the decoder's last Linear: a residual head then returns the selected candidate."""
+        last = self.decoder[-1]
+        assert isinstance(last, nn.Linear)
+        nn.init.zeros_(last.weight)
+        nn.init.zeros_(last.bias)
 
     def _candidates(self, command: str, n_trajs: int) -> CandidateSet:
         if n_trajs != self.sample_num:
@@ -161,9 +185,12 @@ class Planning(nn.Module):
         x = torch.zeros((h.shape[0], 2), device=h.device)
         steps = []
         for i in range(selected.shape[1]):
-            x = torch.cat([x, selected[:, i, :2], target], dim=-1)
+            point = selected[:, i, :2]
+            x = torch.cat([x, point, target], dim=-1)
             h = self.GRU(x, h)
             x = self.decoder(h)
+            if self.residual:  # the refined point, not the correction, is fed back
+                x = point + x
             steps.append(x)
         return torch.stack(steps, dim=1)
 
@@ -195,6 +222,23 @@ class Planning(nn.Module):
             cands.append(cand)
         return torch.cat(fcs), torch.cat(fos), cands
 
+    def prior_cost(
+        self, trajs: torch.Tensor, cands: list[CandidateSet], egomotion: torch.Tensor | None
+    ) -> torch.Tensor | None:
+        """The ego-motion prior of the commanded candidates, tiled as the cost: (B, N) or None."""
+        if self.ego_prior is None:
+            return None
+        if egomotion is None:
+            raise DataError(
+                "this planning head has an ego-motion prior (planning.ego_prior_weight > 0) and "
+                "needs egomotion=future_egomotion[:, :receptive_field]"
+            )
+        rows = []
+        for b, cand in enumerate(cands):
+            block = trajs[b : b + 1, cand.start : cand.start + cand.count, :, :2]
+            rows.append(self.ego_prior(block, egomotion[b : b + 1]).repeat(1, cand.repeats))
+        return torch.cat(rows)
+
     def _plan(
         self,
         cam_front: torch.Tensor,
@@ -204,6 +248,7 @@ class Planning(nn.Module):
         hd_map: torch.Tensor,
         commands: list[str] | tuple[str, ...],
         target_points: torch.Tensor,
+        egomotion: torch.Tensor | None,
     ) -> tuple[PlanResult, list[CandidateSet]]:
         if len(commands) != trajs.shape[0]:
             raise DataError(f"planning got {len(commands)} commands for a batch of {len(trajs)}")
@@ -211,12 +256,15 @@ class Planning(nn.Module):
             trajs, cost_volume, semantic_pred, hd_map, commands, target_points
         )
         total = cost_fc + cost_fo.sum(dim=-1)
+        prior = self.prior_cost(trajs, cands, egomotion)
+        if prior is not None:
+            total = total + prior
         best = torch.topk(total, 1, dim=-1, largest=False).indices[:, 0]
         index = torch.stack([c.start + best[b] % c.count for b, c in enumerate(cands)])
         selected = trajs[torch.arange(len(trajs), device=trajs.device), index]
         h0 = self.initial_state(cam_front)
         final = self.refine(selected, h0, target_points)
-        return PlanResult(cost_fc, cost_fo, index, selected, h0, final), cands
+        return PlanResult(cost_fc, cost_fo, index, selected, h0, final, prior), cands
 
     def plan(
         self,
@@ -227,10 +275,11 @@ class Planning(nn.Module):
         hd_map: torch.Tensor,
         commands: list[str] | tuple[str, ...],
         target_points: torch.Tensor,
+        egomotion: torch.Tensor | None = None,
     ) -> PlanResult:
         """Score, select (top-1 argmin of C_fc + sum_t C_fo) and refine; see module docstring."""
         res, _ = self._plan(
-            cam_front, trajs, cost_volume, semantic_pred, hd_map, commands, target_points
+            cam_front, trajs, cost_volume, semantic_pred, hd_map, commands, target_points, egomotion
         )
         return res
 
@@ -244,10 +293,14 @@ class Planning(nn.Module):
         hd_map: torch.Tensor,
         commands: list[str] | tuple[str, ...],
         target_points: torch.Tensor,
+        egomotion: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor | int, torch.Tensor]:
-        """Official call: (loss, final_traj); the loss is the integer 0 in eval mode."""
+        """Official call: (loss, final_traj); the loss is the integer 0 in eval mode.
+
+        ``egomotion`` (B, S, 6), the past ego motion, is needed only with an ego-motion prior.
+        """
         res, cands = self._plan(
-            cam_front, trajs, cost_volume, semantic_pred, hd_map, commands, target_points
+            cam_front, trajs, cost_volume, semantic_pred, hd_map, commands, target_points, egomotion
         )
         if not self.training:
             return 0, res.final_traj

@@ -11,6 +11,7 @@ from sad_deploy.ir import (
     Affine,
     ArgMax,
     BEVSplat,
+    EgoMotionPrior,
     EgoPoseChannels,
     OuterProduct,
     Softmax,
@@ -87,6 +88,12 @@ def _cost(lw: Lowering, call: Call) -> Value:
     return lw.emit(op, _inputs(lw, call))
 
 
+def _prior(lw: Lowering, call: Call) -> Value:
+    m: stages.EgoMotionPrior = call.target
+    op = EgoMotionPrior(weight=float(m.prior.weight), mode=str(m.prior.mode))
+    return lw.emit(op, _inputs(lw, call))
+
+
 def _select(lw: Lowering, call: Call) -> tuple[Value, Value]:
     """The cheapest candidate, and its index as argmax(-cost) (first minimum on ties)."""
     trajs, cost = _inputs(lw, call)
@@ -102,5 +109,6 @@ MODULES: dict[type[nn.Module], Handler] = {
     stages.TemporalFusion: _fusion,
     stages.EgoPoseChannels: _ego_pose,
     stages.TrajectoryCost: _cost,
+    stages.EgoMotionPrior: _prior,
     stages.TrajectorySelect: _select,
 }

@@ -10,6 +10,7 @@ host op (``handlers_host``). Run eagerly, each computes what the model computes,
   ``fused = fused * discount + frame`` recursion.
 * ``TrajectoryCost``: ``CostFunction`` on class-1 probabilities of the hd-map heads, thresholded
   as ``binary_map`` does, returning C_fc + sum_t C_fo (the planner's selection total).
+* ``EgoMotionPrior``: the head's opt-in ``motion_prior.EgoPrior`` term, added to that total.
 
 ``SADTraceRoot`` is SAD.forward followed by SAD.planning's inference path, written against
 these stages (the model's ``perceive`` computes geometry, lift and splat in one method, which a
@@ -35,6 +36,7 @@ from sad_deploy.sad.liftsplat import (
     splat_sequence,
 )
 from sad_deploy.sad.model import SAD
+from sad_deploy.sad.motion_prior import EgoPrior
 from sad_deploy.sad.neurons import reset_neurons
 from sad_deploy.sad.planning import Planning, split_hd_map
 
@@ -125,6 +127,17 @@ class TrajectoryCost(nn.Module):
         return total
 
 
+class EgoMotionPrior(nn.Module):
+    """The planning head's ego-motion prior: (B, M, T, 2) candidates, (B, S, 6) -> (B, M)."""
+
+    def __init__(self, prior: EgoPrior) -> None:
+        super().__init__()
+        self.prior = prior
+
+    def forward(self, trajs: Tensor, egomotion: Tensor) -> Tensor:
+        return self.prior(trajs, egomotion)
+
+
 class TrajectorySelect(nn.Module):
     """(B, M, T, K) candidates, (B, M) cost -> (cheapest candidate (B, T, K), its index (B,))."""
 
@@ -189,6 +202,8 @@ class SADTraceRoot(PerceptionTraceRoot):
         if not model.cfg.planning.enabled:
             raise TraceError("the model was built without planning; trace without 'trajs'")
         self.trajectory_cost = TrajectoryCost(model)
+        prior = model.planning.ego_prior
+        self.ego_motion_prior = None if prior is None else EgoMotionPrior(prior)
         self.trajectory_select = TrajectorySelect()
 
     def forward(  # type: ignore[override]
@@ -201,11 +216,15 @@ class SADTraceRoot(PerceptionTraceRoot):
         target_point: Tensor,
     ) -> dict[str, Tensor]:
         out = self.perceive_predict(image, intrinsics, extrinsics, future_egomotion)
-        out.update(self.plan(out, trajs, target_point))
+        out.update(self.plan(out, trajs, target_point, future_egomotion))
         return out
 
     def plan(
-        self, out: dict[str, Tensor], trajs: Tensor, target_point: Tensor
+        self,
+        out: dict[str, Tensor],
+        trajs: Tensor,
+        target_point: Tensor,
+        future_egomotion: Tensor,
     ) -> dict[str, Tensor]:
         """Planning.plan at inference, as evaluate.py feeds it, on pre-filtered candidates."""
         s = self.cfg.time_receptive_field
@@ -222,6 +241,9 @@ class SADTraceRoot(PerceptionTraceRoot):
             torch.softmax(drivable, dim=1)[:, 1],
             target_point,
         )
+        if self.ego_motion_prior is not None:  # the model's order: (C_fc + sum_t C_fo) + prior
+            past = future_egomotion[:, :s]  # sliced only here: the official graph stays as it was
+            cost = cost + self.ego_motion_prior(trajs[..., :2], past)
         selected, index = self.trajectory_select(trajs, cost)
         h0 = self.planning.initial_state(out["cam_front"])
         final = self.planning.refine(selected, h0, target_point)

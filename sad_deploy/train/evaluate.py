@@ -143,7 +143,7 @@ class Evaluator:
         assert isinstance(target, torch.Tensor) and isinstance(motion, torch.Tensor)
         _, final = self.model.planning(
             cam, trajs[:, :, 1:], gt[:, 1:], cost[:, p:], occupancy_pred, hd,
-            list(batch["command"]), target,
+            list(batch["command"]), target, egomotion=motion[:, :p],
         )  # fmt: skip
         occupancy = gt_occupancy(batch, p)
         self.plan.update(final, gt[:, 1:], occupancy)

@@ -106,6 +106,9 @@ class TrainConfig(BaseModel):
     clip_uncertainty: bool = True  # clip the uncertainty scalars' gradients with the network's
     vehicle_density: float | None = Field(None, ge=0)  # training scenes only; None: scene default
     init_from: str | None = None  # start from these weights instead of init_weights
+    # After init_from: zero the planning decoder's last Linear. Weights trained without the
+    # residual refinement output absolute positions, which a residual head would add twice.
+    zero_residual: bool = False
     costvolume_weight: float = Field(0.0, ge=0)  # dense cost-volume target term (official: none)
     costvolume_radius: float = Field(4.0, gt=0)  # metres from the gt point where the target is 1
     oracle_refine: bool = False  # SGRU imitation refines the candidate nearest the gt
@@ -196,6 +199,11 @@ def oracle_candidates(model: SAD, batch: Batch) -> torch.Tensor:
     return torch.stack(rows)
 
 
+def past_egomotion(model: SAD, batch: Batch) -> torch.Tensor:
+    """(B, S, 6): the model input ``future_egomotion`` of the past frames, as forward reads it."""
+    return _tensor(batch, "future_egomotion")[:, : model.receptive_field]
+
+
 def gt_cost_cells(model: SAD, batch: Batch) -> tuple[torch.Tensor, torch.Tensor]:
     """(B, T, 2) (row, col) cells where the cost function reads the gt points, and cell sizes."""
     term = model.planning.cost_function.costvolume
@@ -222,6 +230,7 @@ def _head_plan(
         _tensor(batch, "hdmap").float(),
         list(batch["command"]),
         _tensor(batch, "target_point"),
+        egomotion=past_egomotion(model, batch),
     )
     if not isinstance(loss, torch.Tensor):
         raise ConfigError("planning returned no loss; call it with the model in train mode")

@@ -31,6 +31,7 @@ from sad_deploy.denormals import flushed_denormals
 from sad_deploy.errors import CheckpointError, ConfigError
 from sad_deploy.sad import build_model, load_checkpoint, save_checkpoint
 from sad_deploy.sad.model import SAD
+from sad_deploy.sad.planning import Planning
 from sad_deploy.train.cache import CachedDataset, scene_config_for
 from sad_deploy.train.losses import UncertaintyWeighting
 from sad_deploy.train.margins import spike_margins
@@ -54,6 +55,17 @@ def init_weights(model: nn.Module) -> None:
         elif isinstance(m, nn.modules.batchnorm._BatchNorm) and m.affine:
             nn.init.ones_(m.weight)
             nn.init.zeros_(m.bias)
+
+
+def _zero_residual(model: SAD) -> None:
+    """Zero the residual planning head's last decoder Linear (``TrainConfig.zero_residual``)."""
+    planning = getattr(model, "planning", None)
+    if not isinstance(planning, Planning) or not planning.residual:
+        raise ConfigError(
+            "zero_residual needs a planning head with planning.residual_refine: true in the "
+            "model config; drop --zero-residual or enable the residual refinement"
+        )
+    planning.zero_residual()
 
 
 def epoch_order(n: int, seed: int, stage: int, epoch: int) -> list[int]:
@@ -278,6 +290,8 @@ def train(
     elif config.init_from is not None:
         load_checkpoint(run.model, config.init_from)
         console.log(f"initialised from {config.init_from}")
+        if config.zero_residual:
+            _zero_residual(run.model)
     else:
         init_weights(run.model)
     scenes = scene_config_for(run.model.cfg)
