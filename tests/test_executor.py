@@ -29,6 +29,8 @@ def _every_op_inputs(seed: int = 0) -> dict[str, torch.Tensor]:
         "egomotion": torch.zeros(1, 1, 6),
         "trajectories": torch.randn(1, 5, 2, 2, generator=g),
         "target": torch.zeros(1, 2),
+        # Row 0 is never read; row 1 is a 1.5 m step turning right by 0.05 rad.
+        "past_egomotion": torch.tensor([[[9.0] * 6, [0.1, 1.5, 0.0, 0.0, 0.0, -0.05]]]),
         "h0": torch.randn(1, 4, generator=g),
     }
 

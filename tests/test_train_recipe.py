@@ -161,3 +161,22 @@ def test_training_command_overrides_recipe_fields() -> None:
     assert tuned.init_from == "w.st" and [s.name for s in tuned.stages] == ["planning"]
     official = script.build_config(script.parse_args(["--official", "--margin-weight", "0.1"]))
     assert official.margin_weight == 0.1 and official.costvolume_weight == 0.0
+    assert not default.zero_residual and default.oracle_refine is True
+    fine_tune = script.build_config(script.parse_args(["--zero-residual", "--no-oracle-refine"]))
+    assert fine_tune.zero_residual and fine_tune.oracle_refine is False
+
+
+def test_zero_residual_restarts_the_refinement_from_the_selection() -> None:
+    from sad_deploy.train.trainer import _zero_residual
+
+    model = build_model(small_config())
+    last = model.planning.decoder[-1]
+    assert isinstance(last, torch.nn.Linear)
+    with torch.no_grad():  # weights of a head trained without the residual: absolute points
+        last.weight.fill_(1.0)
+    _zero_residual(model)
+    assert not last.weight.any() and not last.bias.any()
+    cfg = small_config()
+    absolute = cfg.planning.model_copy(update={"residual_refine": False})
+    with pytest.raises(ConfigError, match="residual_refine"):
+        _zero_residual(build_model(cfg.model_copy(update={"planning": absolute})))

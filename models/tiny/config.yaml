@@ -41,3 +41,9 @@ planning:
   cost: {safety: 1.0, lambda: 1.0, headway: 1.0, lrdivider: 10.0, comfort: 0.1, progress: 0.5, volume: 100.0, rule: 5.0}
   ego_length: 4.084
   ego_width: 1.85
+  # Deviations from the official head (see MODEL_CARD.md): the SGRU refines the selected
+  # candidate residually, and the selection adds 100 x the distance (m, per point) to the
+  # constant-turn-rate extrapolation of the past ego motion (100 = the volume term's weight).
+  residual_refine: true
+  ego_prior_weight: 100.0
+  ego_prior: ctrv
