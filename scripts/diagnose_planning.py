@@ -79,6 +79,14 @@ def _mean_l2(traj: torch.Tensor, gt: torch.Tensor) -> float:
     return float((traj[..., :2] - gt[..., :2]).norm(dim=-1).mean())
 
 
+def _prior_gap(model: SAD, chosen: torch.Tensor, oracle: torch.Tensor, ego: torch.Tensor) -> float:
+    """The ego-motion prior of the chosen minus the oracle (1, T, 3) trajectory; 0 without one."""
+    prior = model.planning.ego_prior
+    if prior is None:
+        return 0.0
+    return float(prior(chosen[:, None, :, :2], ego) - prior(oracle[:, None, :, :2], ego))
+
+
 def diagnose_sample(model: SAD, batch: Batch) -> dict[str, float]:
     """The measures of one collated sample (see the module docstring)."""
     p = model.receptive_field
@@ -125,15 +133,6 @@ def diagnose_sample(model: SAD, batch: Batch) -> dict[str, float]:
     inputs = (future, occupancy, hd, target)
     chosen = cost_terms(model.planning.cost_function, pred.selected_traj, inputs)
     best = cost_terms(model.planning.cost_function, oracle, inputs)
-    prior = model.planning.ego_prior
-    # The prior's share of the selection (0 without one): selected minus oracle, cost units.
-    gap_prior = (
-        0.0
-        if prior is None
-        else float(
-            prior(pred.selected_traj[:, None, :, :2], ego) - prior(oracle[:, None, :, :2], ego)
-        )
-    )
     return {
         "oracle": _mean_l2(oracle, gt[:, 1:]),
         "select_gt_inputs": _mean_l2(with_gt.selected_traj, gt[:, 1:]),
@@ -146,7 +145,7 @@ def diagnose_sample(model: SAD, batch: Batch) -> dict[str, float]:
         "volume_at_gt": float(at_gt.mean()),
         "select_end_minus_gt_end": float(pred.selected_traj[0, -1, 1] - gt[0, -1, 1]),
         **{f"gap_{name}": chosen[name] - best[name] for name in TERMS},
-        "gap_prior": gap_prior,
+        "gap_prior": _prior_gap(model, pred.selected_traj, oracle, ego),
     }
 
 

@@ -277,7 +277,7 @@ class Planning(nn.Module):
         target_points: torch.Tensor,
         egomotion: torch.Tensor | None = None,
     ) -> PlanResult:
-        """Score, select (top-1 argmin of C_fc + sum_t C_fo) and refine; see module docstring."""
+        """Score, select (top-1 argmin of C_fc + sum_t C_fo [+ prior]) and refine (module doc)."""
         res, _ = self._plan(
             cam_front, trajs, cost_volume, semantic_pred, hd_map, commands, target_points, egomotion
         )
