@@ -21,7 +21,8 @@ Per sample it measures (mean L2 over the 6 future points, metres):
 * ``select_end_minus_gt_end``: the selected candidate's last forward coordinate minus the gt's
   (negative: the selection is too slow), with predicted inputs;
 * ``gap_<term>``: that cost term of the selected candidate minus that of the oracle candidate,
-  with predicted inputs (negative: the term favours the selection over the oracle).
+  with predicted inputs (negative: the term favours the selection over the oracle);
+  ``gap_prior``: the same for the ego-motion prior (0 when the head has none).
 
 It prints the means as JSON.
 """
@@ -46,6 +47,7 @@ from sad_deploy.train.schedule import (
     gt_cost_cells,
     gt_occupancy,
     oracle_candidates,
+    past_egomotion,
 )
 
 # Term name -> (clamp range, reader of the term) in CostFunction's order.
@@ -77,6 +79,14 @@ def _mean_l2(traj: torch.Tensor, gt: torch.Tensor) -> float:
     return float((traj[..., :2] - gt[..., :2]).norm(dim=-1).mean())
 
 
+def _prior_gap(model: SAD, chosen: torch.Tensor, oracle: torch.Tensor, ego: torch.Tensor) -> float:
+    """The ego-motion prior of the chosen minus the oracle (1, T, 3) trajectory; 0 without one."""
+    prior = model.planning.ego_prior
+    if prior is None:
+        return 0.0
+    return float(prior(chosen[:, None, :, :2], ego) - prior(oracle[:, None, :, :2], ego))
+
+
 def diagnose_sample(model: SAD, batch: Batch) -> dict[str, float]:
     """The measures of one collated sample (see the module docstring)."""
     p = model.receptive_field
@@ -93,9 +103,10 @@ def diagnose_sample(model: SAD, batch: Batch) -> dict[str, float]:
         occupancy = (seg[:, p:].argmax(dim=2) == 1) | (ped[:, p:].argmax(dim=2) == 1)
         commands = list(batch["command"])
         args = (cam, trajs[:, :, 1:], volume[:, p:])
-        pred = model.planning.plan(*args, occupancy, hd, commands, target)
+        ego = past_egomotion(model, batch)
+        pred = model.planning.plan(*args, occupancy, hd, commands, target, ego)
         with_gt = model.planning.plan(
-            *args, gt_occupancy(batch, p), hd_gt.float(), commands, target
+            *args, gt_occupancy(batch, p), hd_gt.float(), commands, target, ego
         )
     future = volume[:, p:]
     cells, cell_size = gt_cost_cells(model, batch)
@@ -104,7 +115,14 @@ def diagnose_sample(model: SAD, batch: Batch) -> dict[str, float]:
     with torch.no_grad():
         ideal_plan, zero_plan = (
             model.planning.plan(
-                cam, trajs[:, :, 1:], v, gt_occupancy(batch, p), hd_gt.float(), commands, target
+                cam,
+                trajs[:, :, 1:],
+                v,
+                gt_occupancy(batch, p),
+                hd_gt.float(),
+                commands,
+                target,
+                ego,
             )
             for v in (ideal, torch.zeros_like(ideal))
         )
@@ -127,6 +145,7 @@ def diagnose_sample(model: SAD, batch: Batch) -> dict[str, float]:
         "volume_at_gt": float(at_gt.mean()),
         "select_end_minus_gt_end": float(pred.selected_traj[0, -1, 1] - gt[0, -1, 1]),
         **{f"gap_{name}": chosen[name] - best[name] for name in TERMS},
+        "gap_prior": _prior_gap(model, pred.selected_traj, oracle, ego),
     }
 
 
