@@ -130,7 +130,7 @@ def test_refusals() -> None:
     with pytest.raises(ProfileError, match="async"):
         latency.estimate({0: [OpCounts(ac=1)]}, load_profile("speck"))
     # the abstract chip has no core count: its refusal is the missing clock, not core 0
-    with pytest.raises(ProfileError, match="timestep.mode is async"):
+    with pytest.raises(ProfileError, match=r"timestep\.mode is async"):
         latency.estimate({0: [OpCounts(ac=1)]}, load_profile("abstract-45nm"))
     with pytest.raises(ExecutionError, match="different lengths"):
         latency.estimate({0: [ZERO], 1: [ZERO, ZERO]}, load_profile("loihi1"))
