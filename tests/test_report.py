@@ -7,6 +7,7 @@ import json
 import re
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 from pydantic import ValidationError
@@ -36,6 +37,7 @@ from sad_deploy.report.model import (
     SceneInfo,
     StageRecord,
 )
+from sad_deploy.report.plots import _mesh_image, _mesh_view
 
 DOCS_SCHEMA = Path(__file__).resolve().parents[1] / "docs" / "report.schema.json"
 
@@ -269,3 +271,26 @@ def test_generated_docs_are_current() -> None:
     for doc, text in module.outputs().items():
         assert doc.read_text() == text, f"{doc} is stale: run scripts/gen_docs.py"
     assert "| `LIF` |" in (DOCS_SCHEMA.parent / "ir_ops.md").read_text()
+
+
+def _cores_on(chips: int) -> CoreTable:
+    """Two cores on two tiles of every chip, with 1 and 2 neurons."""
+    n = 2 * chips
+    return CoreTable(core=list(range(n)), chip=[i // 2 for i in range(n)],
+                     tile_x=[i % 2 for i in range(n)], tile_y=[0] * n,
+                     neurons=[1 + i % 2 for i in range(n)], slices=[1] * n, packets=None,
+                     synaptic_events=None)  # fmt: skip
+
+
+@pytest.mark.parametrize("chips", [4, 1100])
+def test_mesh_picture_sums_tiles_or_whole_chips(chips: int) -> None:
+    t = _cores_on(chips)
+    layout, where, caption = _mesh_view(t, chips)
+    img = _mesh_image(layout, where, t.neurons, chips)
+    side = int(np.ceil(np.sqrt(chips)))
+    if chips > 1024:  # one pixel per chip: its two tiles summed, no gaps
+        assert caption == "each pixel one chip" and img.shape == (np.ceil(chips / side), side)
+        assert np.nansum(img) == 3 * chips and set(np.unique(img[~np.isnan(img)])) == {3.0}
+    else:  # a 2x1 block of tiles per chip, one gap row and column
+        assert img.shape == (np.ceil(chips / side) * 2, side * 3)
+        assert img[0, 0] == 1 and img[0, 1] == 2 and np.isnan(img[0, 2]) and np.isnan(img[1, 0])

@@ -80,31 +80,53 @@ def firing_figure(report: CompileReport, outputs: Outputs | None = None) -> byte
     return _png(fig)
 
 
+_CHIP_VIEW_ABOVE = 1024
+"""Chips beyond which the mesh picture shows one pixel per chip: a tile-level picture of
+thousands of chips is downsampled into noise (the official SAD on loihi2 uses 35,927)."""
+
+
 @dataclass(frozen=True, slots=True)
 class _MeshLayout:
-    """Chips as blocks of tiles on a near-square grid, one pixel per tile, gaps between chips."""
+    """Chips as blocks of tiles on a near-square grid, ``gap`` pixels between chips."""
 
     chips_x: int
     tiles_x: int
     tiles_y: int
+    gap: int = 1
 
-    def pixel(self, chip: int, tx: int, ty: int) -> tuple[int, int]:
-        """(row, column) of a tile in the picture."""
-        cy, cx = divmod(chip, self.chips_x)
-        return cy * (self.tiles_y + 1) + ty, cx * (self.tiles_x + 1) + tx
+    def pixels(self, chip: np.ndarray, tx: np.ndarray, ty: np.ndarray) -> tuple[np.ndarray, ...]:
+        """(rows, columns) of tiles in the picture."""
+        cy, cx = np.divmod(chip, self.chips_x)
+        return cy * (self.tiles_y + self.gap) + ty, cx * (self.tiles_x + self.gap) + tx
+
+    def shape(self, n_chips: int) -> tuple[int, int]:
+        """(rows, columns) of the picture."""
+        rows = math.ceil(n_chips / self.chips_x) * (self.tiles_y + self.gap)
+        return rows, self.chips_x * (self.tiles_x + self.gap)
 
 
-def _mesh_image(t: CoreTable, layout: _MeshLayout, values: list[int], n_chips: int) -> np.ndarray:
-    """Per-tile sums of ``values`` (NaN where no core is used), summed over each tile's cores."""
-    rows = math.ceil(n_chips / layout.chips_x) * (layout.tiles_y + 1)
-    width = layout.chips_x * (layout.tiles_x + 1)
-    cy, cx = np.divmod(np.asarray(t.chip, dtype=np.int64), layout.chips_x)
-    r = cy * (layout.tiles_y + 1) + np.asarray(t.tile_y, dtype=np.int64)
-    c = cx * (layout.tiles_x + 1) + np.asarray(t.tile_x, dtype=np.int64)
+def _mesh_image(
+    layout: _MeshLayout, where: tuple[np.ndarray, ...], values: list[int], n_chips: int
+) -> np.ndarray:
+    """Per-pixel sums of ``values`` at (chip, tile x, tile y) ``where``; NaN where unused."""
+    rows, width = layout.shape(n_chips)
+    r, c = layout.pixels(*where)
     pixel = r * width + c
     sums = np.bincount(pixel, weights=np.asarray(values, dtype=np.float64), minlength=rows * width)
     used = np.bincount(pixel, minlength=rows * width) > 0
     return np.where(used, sums, np.nan).reshape(rows, width)
+
+
+def _mesh_view(t: CoreTable, n_chips: int) -> tuple[_MeshLayout, tuple[np.ndarray, ...], str]:
+    """Layout, per-core (chip, tile x, tile y) and the caption of the picture's pixels."""
+    chip = np.asarray(t.chip, dtype=np.int64)
+    side = math.ceil(math.sqrt(n_chips))
+    if n_chips > _CHIP_VIEW_ABOVE:
+        zero = np.zeros_like(chip)
+        return _MeshLayout(side, 1, 1, gap=0), (chip, zero, zero), "each pixel one chip"
+    tx, ty = np.asarray(t.tile_x, dtype=np.int64), np.asarray(t.tile_y, dtype=np.int64)
+    layout = _MeshLayout(side, int(tx.max()) + 1, int(ty.max()) + 1)
+    return layout, (chip, tx, ty), "each block is one chip, each pixel one tile"
 
 
 def mesh_figure(report: CompileReport, outputs: Outputs | None = None) -> bytes | None:
@@ -113,26 +135,27 @@ def mesh_figure(report: CompileReport, outputs: Outputs | None = None) -> bytes 
     if not t.core:
         return None
     n_chips = max(t.chip) + 1
-    layout = _MeshLayout(math.ceil(math.sqrt(n_chips)), max(t.tile_x) + 1, max(t.tile_y) + 1)
-    series = [("neurons per tile", t.neurons, "viridis")]
+    layout, where, caption = _mesh_view(t, n_chips)
+    series = [("neurons", t.neurons, "viridis")]
     if t.packets is not None:
-        series.append(("spike packets sent per tile", t.packets, "magma"))
+        series.append(("spike packets sent", t.packets, "magma"))
     fig, axes = plt.subplots(1, len(series), figsize=(6 * len(series), 5), squeeze=False)
     crit = report.latency.critical_core
     for ax, (title, values, cmap) in zip(axes[0], series, strict=True):
-        im = ax.imshow(_mesh_image(t, layout, values, n_chips), cmap=cmap, interpolation="nearest")
+        im = ax.imshow(_mesh_image(layout, where, values, n_chips), cmap=cmap,
+                       interpolation="nearest")  # fmt: skip
         fig.colorbar(im, ax=ax, shrink=0.8)
-        ax.set_title(title, fontsize=9)
+        ax.set_title(f"{title} per {'chip' if layout.gap == 0 else 'tile'}", fontsize=9)
         ax.set_xticks([])
         ax.set_yticks([])
         if crit is not None and crit in t.core:
             i = t.core.index(crit)
-            r, c = layout.pixel(t.chip[i], t.tile_x[i], t.tile_y[i])
-            ax.plot(c, r, "r*", ms=12, label=f"critical core {crit}")
+            r, c = layout.pixels(*(np.asarray([w[i]]) for w in where))
+            ax.plot(int(c[0]), int(r[0]), "r*", ms=12, label=f"critical core {crit}")
             ax.legend(fontsize=7, loc="lower right")
     fig.suptitle(
         f"{report.placement.cores_used} cores on {report.placement.chips_used} chips "
-        f"({report.profile.name}); each block is one chip, each pixel one tile",
+        f"({report.profile.name}); {caption}",
         fontsize=10,
     )
     return _png(fig)
