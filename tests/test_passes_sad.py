@@ -18,14 +18,17 @@ import numpy as np
 import pytest
 import torch
 
+from sad_deploy.denormals import flushed_denormals
 from sad_deploy.interpret import compare_outputs, interpret
 from sad_deploy.ir import Conv2d, Graph, NeuronOp
 from sad_deploy.ir.builder import rewrite
 from sad_deploy.ir.tensor import to_numpy
 from sad_deploy.passes import DEFAULT_PIPELINE, fold_batchnorm, pass_name, run_passes
+from sad_deploy.pipeline.compile import CompileOptions, _load
+from sad_deploy.pipeline.inputs import graph_inputs as pipeline_inputs
 from sad_deploy.pipeline.lower import lower, measure_fold
 from sad_deploy.sad import SAD
-from sad_deploy.tracing import trace
+from sad_deploy.tracing import example_inputs, trace
 from tests.test_trace import assert_matches, graph_inputs, scene, tiny, torch_reference
 
 pytestmark = pytest.mark.slow
@@ -120,3 +123,18 @@ def test_one_ulp_of_weight_noise_flips_as_many_spikes(tiny: SAD) -> None:
           f"fold_batchnorm {fold[0]:.2e} / {fold[1]:.2e}")  # fmt: skip
     assert noise[0] > 1e-4  # the network itself breaks the 1e-4 bound at one ulp
     assert fold[1] <= 10 * noise[1]  # and folding flips no more than that noise, in order
+
+
+@flushed_denormals()
+def test_fold_batchnorm_on_the_trained_tiny_model_flips_under_1e4_per_layer() -> None:
+    # The random-weight model above is chaotic; the trained default model and its sample scene
+    # are the case the 1e-4 per-layer criterion is about (issue #3, item 5, tiny config).
+    ld = _load(CompileOptions(model="tiny"))
+    graph = run_passes(trace(ld.model, example_inputs(ld.model.cfg)))
+    inputs = pipeline_inputs(graph, ld.sample, ld.model.cfg)
+    effect = measure_fold(graph, lower(graph), inputs)
+    print(f"\n{effect.format()}")
+    assert effect.batchnorms_folded > 0 and effect.worst is not None
+    assert all(x.fraction <= 1e-4 for x in effect.layers), effect.worst
+    assert effect.output_rel_error <= 1e-4, effect.worst_output
+    assert effect.plan_l2_m is not None and effect.plan_l2_m <= 1e-4

@@ -290,11 +290,12 @@ def test_tiny_on_loihi2_runs_without_overflow_and_the_encoder_stem_agrees(
 @pytest.mark.slow
 @pytest.mark.xfail(
     strict=False,
-    reason="the float tiny model is chaotic: float-vs-float with 1e-6 relative weight noise "
-    "gives min spike agreement 0.79, >1% flips in 62-65 of 124 neuron layers, vehicle IoU "
-    "0.25-0.32 and plan L2 9.5-11.3 m; loihi2 integers give 0.65, 111 of 124, 0.17 and 11.2 m "
-    "(2026-12-13 weights). Fed the float run's inputs, every integer LIF agrees >= 99.9%; only "
-    "GRU gates differ, on pre-activations of +-1e-10 (float noise around the threshold 0)",
+    reason="the float tiny model is chaotic: with the 2026-12-24 weights, 1e-6 relative weight "
+    "noise flips >1% of the spikes of 37 of 76 spiking modules (worst 0.28, "
+    "scripts/spike_chaos.py); loihi2 integers give min spike agreement 0.60, while the plan "
+    "moves 0.009 m, within the 0.1 m target. With the 2026-12-13 weights, fed the float run's "
+    "inputs, every integer LIF agreed >= 99.9%; only GRU gates differed, on pre-activations of "
+    "+-1e-10 (float noise around the threshold 0)",
 )
 def test_tiny_on_loihi2_meets_the_agreement_target(
     tiny_case: tuple[Graph, dict[str, torch.Tensor]],
