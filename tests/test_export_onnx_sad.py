@@ -8,8 +8,10 @@ fed the interpreter's upstream spikes), every layer's own spike flips and all re
 relative); BEVSplat fed the interpreter's lifted features, its output bitwise and the spikes
 after it identical; end to end from the model inputs, the spikes before the splat identical, the
 splat within float rounding, and spikes identical and outputs within 1e-4 of the interpreter and
-of the torch model, reported as an expected failure naming the first flipped layer when
-onnxruntime's ~1 ulp rounding (Conv, Softmax) flips a spike, because SAD amplifies any flip.
+of the torch model. The value-preserving graph is held to that strictly (the shipped weights
+flip no spike); the compiled graph, whose folded BN is not the torch model's arithmetic, is
+reported as an expected failure naming the first flipped layer when onnxruntime's ~1 ulp
+rounding (Conv, Softmax) flips a spike, because SAD amplifies any flip.
 """
 
 from __future__ import annotations
@@ -325,7 +327,9 @@ def test_end_to_end_spikes_and_outputs_match_the_interpreter(
     before = _upstream(run.graph, _splat(run.graph))
     assert {n: flips[n] for n in flips if n in before} == dict.fromkeys(before & set(flips), 0)
     assert _bev_error(run) <= 1e-5  # the lifted features' ~1 ulp, summed per voxel
-    _xfail_on_a_flip(run)
+    if which == "compiled":  # BN folded: not the torch model's arithmetic (issue #3)
+        _xfail_on_a_flip(run)
+    assert not any(flips.values()), {n: k for n, k in flips.items() if k}
     _assert_reals_match(run)
 
 
@@ -349,7 +353,8 @@ def test_teacher_forced_outputs_match_the_torch_model(
 def test_end_to_end_outputs_match_the_torch_model(
     exact: Run, torch_ref: dict[str, torch.Tensor]
 ) -> None:
-    _xfail_on_a_flip(exact)
+    """Issue #9, item 2: every spike identical, real outputs within 1e-4 of torch."""
+    assert not any(_spike_flips(exact).values())
     _assert_torch_match(exact, torch_ref)
 
 
