@@ -217,9 +217,8 @@ class CountAccumulator:
         if unknown:
             raise ExecutionError(f"{node}: unknown count field(s) {unknown}")
         negative = any(len(v) and int(v.min()) < 0 for v in values.values())
-        zeros = np.zeros(len(cores), dtype=np.int64)
-        dense, effective = values.get("mac_dense", zeros), values.get("mac_effective", zeros)
-        if negative or bool((effective > dense).any()):
+        effective, dense = values.get("mac_effective"), values.get("mac_dense", 0)
+        if negative or (effective is not None and bool((effective > dense).any())):
             raise ExecutionError(f"{node}: a count block has negative or inconsistent counts")
         index = self._names.setdefault(node, len(self._names))
         self._blocks.append(block_of(index, cores, steps, Columns.of(len(cores), values)))

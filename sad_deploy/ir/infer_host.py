@@ -49,6 +49,14 @@ def _untimed(op: Op, inputs: Metas) -> None:
         )
 
 
+def _trajectories(op: Op, trajs: TensorMeta, points: int | None = 2) -> tuple[int, ...]:
+    """(B, M, T, K) of a candidate-trajectory input; K must be ``points`` unless None."""
+    rank(op, trajs, (4,), "trajectories")
+    b, m, t, k = trajs.shape
+    _expect(op, "trajectories", trajs, (b, m, t, k if points is None else points))
+    return b, m, t, k
+
+
 def _cells(op: Op, bound: Bound, field: str) -> int:
     low, high, step = bound
     cells = round((high - low) / step) if step > 0 else 0
@@ -137,9 +145,7 @@ def _trajectory_cost(op: TrajectoryCost, inputs: Metas, params: Params) -> Tenso
     arity(op, inputs, 6)
     _untimed(op, inputs)
     trajs, volume, occupancy, divider, drivable, target = inputs
-    rank(op, trajs, (4,), "trajectories")
-    b, m, t, _ = trajs.shape
-    _expect(op, "trajectories", trajs, (b, m, t, 2))
+    b, m, t, _ = _trajectories(op, trajs)
     nx, ny = _cells(op, op.x_bound, "x_bound"), _cells(op, op.y_bound, "y_bound")
     _expect(op, "costvolume", volume, (b, t, nx, ny))
     _expect(op, "occupancy", occupancy, (b, t, nx, ny))
@@ -153,9 +159,7 @@ def _ego_motion_prior(op: EgoMotionPrior, inputs: Metas, params: Params) -> Tens
     arity(op, inputs, 2)
     _untimed(op, inputs)
     trajs, ego = inputs
-    rank(op, trajs, (4,), "trajectories")
-    b, m, t, _ = trajs.shape
-    _expect(op, "trajectories", trajs, (b, m, t, 2))
+    b, m, _, _ = _trajectories(op, trajs)
     rank(op, ego, (3,), "egomotion")
     _expect(op, "egomotion", ego, (b, None, 6))
     if ego.shape[1] < 2:
@@ -172,8 +176,7 @@ def _trajectory_select(op: TrajectorySelect, inputs: Metas, params: Params) -> T
     arity(op, inputs, 2)
     _untimed(op, inputs)
     trajs, cost = inputs
-    rank(op, trajs, (4,), "trajectories")
-    b, m, t, k = trajs.shape
+    b, m, t, k = _trajectories(op, trajs, points=None)
     _expect(op, "cost", cost, (b, m))
     return TensorMeta((b, t, k), trajs.dtype, "real", 1)
 
