@@ -36,6 +36,8 @@ def test_group_sums_are_exact_beyond_float64() -> None:
     cols = Columns.of(3, {"ac": np.array([big, 1, 3], dtype=np.int64)})
     sums = group_sums(np.array([0, 0, 1]), 2, cols)
     assert sums.row(0) == OpCounts(ac=big + 1) and sums.row(1) == OpCounts(ac=3)
+    gap = group_sums(np.array([0, 0, 2]), 3, cols)  # group 1 has no record
+    assert [gap.row(i).ac for i in range(3)] == [big + 1, 0, 3]
 
 
 def _random_run(seed: int) -> tuple[CountAccumulator, dict[CellKey, OpCounts]]:

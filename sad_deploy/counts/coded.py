@@ -88,13 +88,10 @@ class CodedCells:
         """Codes per node."""
         return self.n_core1 * self.n_step
 
-    def _node_index(self) -> dict[str, int]:
-        return {n: i for i, n in enumerate(self.names)}
-
     def cells(self) -> CodedView:
         """(node, core, step) -> counts, in code order."""
         names, n_step, n_core1 = self.names, self.n_step, self.n_core1
-        where = self._node_index()
+        where = {n: i for i, n in enumerate(names)}
 
         def decode(codes: np.ndarray) -> list[Any]:
             node = (codes // self.span).tolist()

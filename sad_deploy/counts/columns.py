@@ -118,11 +118,12 @@ def group_sums(inverse: np.ndarray, groups: int, cols: Columns) -> Columns:
         sums = {f: narrow(np.rint(np.bincount(inverse, weights=c, minlength=groups)))
                 for f, c in cols.fields.items()}  # fmt: skip
         return Columns.of(groups, sums)
-    order = np.argsort(inverse, kind="stable")
-    starts = np.flatnonzero(np.r_[True, np.diff(inverse[order]) != 0])
-    reduced = {f: np.add.reduceat(c[order].astype(np.int64), starts)
-               for f, c in cols.fields.items()}  # fmt: skip
-    return Columns.of(groups, reduced)
+    present, merged = merge(inverse, cols)  # exact int64 sums; groups with no record stay 0
+    full = {}
+    for f in merged.fields:
+        full[f] = np.zeros(groups, dtype=np.int64)
+        full[f][present] = merged.column(f)
+    return Columns.of(groups, full)
 
 
 def merge(codes: np.ndarray, cols: Columns) -> tuple[np.ndarray, Columns]:

@@ -27,18 +27,14 @@ _CHUNK = 65536
 class CodedView(Mapping[Any, OpCounts]):
     """Keys ``decode(codes)`` in code order, values ``cols`` record by record.
 
-    ``sorted_codes``: the codes ascend, so a key is found by binary search; otherwise a
-    code -> position index is built on the first lookup.
+    The codes ascend, so a key is found by binary search on its code.
     """
 
-    __slots__ = ("_codes", "_cols", "_decode", "_encode", "_index", "_sorted")
+    __slots__ = ("_codes", "_cols", "_decode", "_encode")
 
-    def __init__(self, codes: np.ndarray, cols: Columns, decode: Decode, encode: Encode,
-                 sorted_codes: bool = True) -> None:  # fmt: skip
+    def __init__(self, codes: np.ndarray, cols: Columns, decode: Decode, encode: Encode) -> None:
         self._codes, self._cols = codes, cols
         self._decode, self._encode = decode, encode
-        self._sorted = sorted_codes
-        self._index: dict[int, int] | None = None
 
     @property
     def codes(self) -> np.ndarray:
@@ -54,12 +50,8 @@ class CodedView(Mapping[Any, OpCounts]):
         code = self._encode(key)
         if code is None:
             return None
-        if self._sorted:
-            i = int(np.searchsorted(self._codes, code))
-            return i if i < len(self._codes) and int(self._codes[i]) == code else None
-        if self._index is None:
-            self._index = {c: i for i, c in enumerate(self._codes.tolist())}
-        return self._index.get(code)
+        i = int(np.searchsorted(self._codes, code))
+        return i if i < len(self._codes) and int(self._codes[i]) == code else None
 
     def __getitem__(self, key: Any) -> OpCounts:
         i = self._position(key)
@@ -118,17 +110,4 @@ class _Items:
         return len(self._view)
 
 
-def plain_keys(keys: list[Any]) -> tuple[Decode, Encode, np.ndarray]:
-    """A codec for a short list of arbitrary keys: the code of a key is its position."""
-    where = {k: i for i, k in enumerate(keys)}
-
-    def decode(codes: np.ndarray) -> list[Any]:
-        return [keys[c] for c in codes.tolist()]
-
-    def encode(key: Any) -> int | None:
-        return where.get(key)
-
-    return decode, encode, np.arange(len(keys), dtype=np.int64)
-
-
-__all__ = ["CodedView", "Decode", "Encode", "plain_keys"]
+__all__ = ["CodedView", "Decode", "Encode"]
