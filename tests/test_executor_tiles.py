@@ -11,6 +11,7 @@ import torch
 
 from sad_deploy.counts import CountAccumulator, OpCounts
 from sad_deploy.executor import run
+from sad_deploy.executor import split as split_mod
 from sad_deploy.executor.counting import events_per_output
 from sad_deploy.executor.placed import PlacedSites
 from sad_deploy.executor.routing import flat_product, tile_masks, walk_masks
@@ -122,9 +123,12 @@ def test_element_cores_and_sums_equal_the_element_wise_reference(
         assert np.array_equal(split.sizes, np.bincount(np.searchsorted(split.cores, ref))), node
 
 
+@pytest.mark.parametrize("slice_bytes", [split_mod.TILE_SLICE_BYTES, 1])
 def test_conv_events_per_tile_equal_a_split_per_output_count(
-    case: tuple[Graph, Placement, PlacedSites],
+    case: tuple[Graph, Placement, PlacedSites], slice_bytes: int, monkeypatch: pytest.MonkeyPatch
 ) -> None:
+    """Also with one sample per slice (``slice_bytes`` 1), the path of official-size layers."""
+    monkeypatch.setattr(split_mod, "TILE_SLICE_BYTES", slice_bytes)
     graph, _, sites = case
     params = {k: torch.as_tensor(np.asarray(v)) for k, v in graph.params.items()}
     gen = torch.Generator().manual_seed(1)

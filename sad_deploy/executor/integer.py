@@ -20,6 +20,7 @@ from sad_deploy.executor.nodes import (
     dense_synapse_counts,
     event_synapse,
     neuron_counts_of,
+    step_counts,
 )
 from sad_deploy.executor.state import neuron_key
 from sad_deploy.ir import Add, Affine, Cast, Conv2d, Linear, Node, Sub
@@ -103,8 +104,8 @@ def _synapse(ctx: Context, ints: IntegerValues, node: Node, spec: SynapseSpec, i
     exps = torch.tensor(spec.exponents if spec.per_channel else spec.exponents[0])
     conv = isinstance(node.op, Conv2d)
     out = align_input(acc, exps, ints.num.act_shift, channel_axis=2 if conv else -1)
-    if spec.bias is not None:
-        out = out + ctx.params[spec.bias].long().reshape((-1, 1, 1) if conv else (-1,))
+    if spec.bias is not None:  # in place: ``out`` is align_input's fresh result
+        out += ctx.params[spec.bias].long().reshape((-1, 1, 1) if conv else (-1,))
     return out
 
 
@@ -117,26 +118,39 @@ def _lif_params(spec: NeuronSpec) -> IntLIFParams:
 
 def _lif(ctx: Context, ints: IntegerValues, node: Node, spec: NeuronSpec, ins: Inputs
          ) -> torch.Tensor:  # fmt: skip
-    """Integer LIF step by step from v0 (converted input, given state, or 0)."""
+    """Integer LIF step by step from v0 (converted input, given state, or 0).
+
+    The spikes overwrite an input nothing else reads (a boundary conversion's result, or a
+    temporary held value): at official size each is GBs of int64.
+    """
     key = neuron_key(node)
-    if spec.kind == "LIFMembrane" and key in ctx.membranes:
+    membrane = spec.kind == "LIFMembrane"
+    if membrane and key in ctx.membranes:
         return ctx.membranes[key].unsqueeze(0)
     x, params = ins[0], _lif_params(spec)
     v = ins[1][0] if len(ins) == 2 else ctx.state_in.get(node.name)
     v = torch.zeros(x.shape[1:], dtype=torch.int64) if v is None else v
-    spikes = torch.empty_like(x)
+    fresh = (node.name, 0) in ints.q.conversions
+    in_place = not membrane and (fresh or ctx.can_overwrite(node.inputs[0], node))
+    spikes = x if in_place else torch.empty_like(x)
+    active = torch.empty(x.shape, dtype=torch.bool)
     total = OverflowCounts()
     for t in range(x.shape[0]):
+        torch.ne(x[t], 0, out=active[t])
         s, v, counts = int_lif_step(x[t], v, params, ints.num)
-        spikes[t] = s
+        if not membrane:
+            spikes[t] = s
         total = total + counts
     ints.overflows[node.name] = total
     ctx.membranes[key] = v
-    if spec.kind == "LIFMembrane":
-        neuron_counts_of(ctx, node, x, torch.zeros_like(spikes))
+    if membrane:  # these neurons update, but their spikes go nowhere
+        step_counts(ctx, node, active, torch.zeros_like(active))
         return v.unsqueeze(0)
+    if in_place:
+        ctx.owned.add(node.name)
     ctx.state_out[node.name] = v
-    neuron_counts_of(ctx, node, x, spikes)
+    fired = spikes != 0
+    step_counts(ctx, node, active.logical_or_(fired), fired)
     return spikes
 
 

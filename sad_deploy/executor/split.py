@@ -74,20 +74,29 @@ class Splitter:
         return cls(coords, table, graph.meta(node).numel)
 
     def tile_sums(self, x: torch.Tensor, max_value: int = 1) -> torch.Tensor:
-        """(T, tiles) float64 sums of per-element counts x (T, ...) in [0, max_value]."""
+        """(T, tiles) float64 sums of per-element counts x (T, ...) in [0, max_value].
+
+        Step by step: the float copy of a whole official-size node's masks alone is GBs.
+        """
         steps = x.shape[0]
         v = x.reshape(steps, *self.view)
         exact32 = max_value * v[0].numel() < _F32_EXACT
         dtype = torch.float32 if exact32 else torch.float64
-        y = v if v.dtype == dtype else v.to(dtype)
-        for a in self.order.tolist():
-            if not self.identity[a]:
-                y = _along(y, 1 + a, self.onehot[a].to(dtype))
-        tiles = y.reshape(steps, -1).to(torch.float64)
+        onehot = [g.to(dtype) for g in self.onehot]
+        tiles = torch.stack([self._step_sums(v[t], onehot, dtype) for t in range(steps)])
         if self.missing:
             left = v.reshape(steps, -1).sum(1, dtype=torch.float64) - tiles.sum(1)
             tiles[:, 0] += left
         return tiles
+
+    def _step_sums(self, v: torch.Tensor, onehot: list[torch.Tensor], dtype: torch.dtype
+                   ) -> torch.Tensor:  # fmt: skip
+        """(tiles,) float64 sums of one step's counts ``v`` (view shape)."""
+        y = v if v.dtype == dtype else v.to(dtype)
+        for a in self.order.tolist():
+            if not self.identity[a]:
+                y = _along(y, a, onehot[a])
+        return y.reshape(-1).to(torch.float64)
 
     def to_cores(self, tiles: torch.Tensor) -> np.ndarray:
         """(T, cores) int64 from (T, tiles) sums."""
@@ -178,16 +187,31 @@ class ConvTileEvents:
         """(T, tiles) events of every step of held spikes x (T, N, C, H, W), covered only;
         (T, parts, tiles) when counted per part."""
         steps = x.shape[0]
-        y = (x != 0).to(torch.float64)
+        y = x != 0
         if self.g0 is not None:
-            y = _along(y, 1, self.g0)
-        t, n0, c = steps, y.shape[1], y.shape[2]
-        g2, kh, g3, kw = self.a_h.groups, self.a_h.k, self.a_w.groups, self.a_w.k
-        y = self.a_w.sums(self.a_h.sums(y, 3), 4)  # (t, n0, c, g2*kh, g3*kw)
-        y = y.reshape(t, n0, c, g2, kh, g3, kw).permute(0, 1, 3, 5, 2, 4, 6)
-        ac = y.reshape(t * n0 * g2 * g3, -1) @ self.wd.T  # (t*n0*g2*g3, parts*g1)
-        ac = ac.reshape(t, n0, g2, g3, self.parts, -1).permute(0, 4, 1, 5, 2, 3)
+            y = _along(y.to(torch.float64), 1, self.g0)
+        n0 = y.shape[1]
+        rows = y.flatten(0, 1)  # (T * n0, C, H, W): samples are independent
+        # the per-tap sums are k_h * k_w times the input: a whole official-size batch at once
+        # took ~12 GB, so samples go through in slices of bounded size
+        per_row = 8 * rows.shape[1] * self.a_h.groups * self.a_h.k * self.a_w.groups * self.a_w.k
+        size = max(1, TILE_SLICE_BYTES // max(per_row, 1))
+        ac = torch.cat([self._row_events(rows[i : i + size]) for i in range(0, len(rows), size)])
+        ac = ac.reshape(steps, n0, self.a_h.groups, self.a_w.groups, self.parts, -1)
+        ac = ac.permute(0, 4, 1, 5, 2, 3)  # (T, parts, n0, g1, g2, g3)
         return ac.reshape(steps, -1) if self.parts == 1 else ac.reshape(steps, self.parts, -1)
+
+    def _row_events(self, rows: torch.Tensor) -> torch.Tensor:
+        """(R, g2, g3, parts * g1) events of R samples (R, C, H, W) of the non-zero mask."""
+        r, c = rows.shape[:2]
+        g2, kh, g3, kw = self.a_h.groups, self.a_h.k, self.a_w.groups, self.a_w.k
+        y = self.a_w.sums(self.a_h.sums(rows.to(torch.float64), 2), 3)  # (R, C, g2*kh, g3*kw)
+        y = y.reshape(r, c, g2, kh, g3, kw).permute(0, 2, 4, 1, 3, 5)
+        return (y.reshape(r * g2 * g3, -1) @ self.wd.T).reshape(r, g2, g3, -1)
+
+
+TILE_SLICE_BYTES = 1 << 28
+"""Largest per-tap sum buffer one slice of samples in `ConvTileEvents.tiles` may allocate."""
 
 
 def flat_index(split: Splitter) -> np.ndarray:

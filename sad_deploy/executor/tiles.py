@@ -135,46 +135,45 @@ class Router:
         costs = geo.costs(s_all, d_all)
         self.weights = {k: costs[k].astype(np.float64) for k in ("intra", "ew", "ns", "cross")}
 
-    def counts(self, fired: torch.Tensor) -> np.ndarray:
-        """K (T, entries): spikes per (source tile, destination core) entry and step."""
-        steps = fired.shape[0]
-        s = fired.reshape(steps, *self.view).to(torch.float64)
+    def _step_counts(self, fired: torch.Tensor) -> np.ndarray:
+        """K (entries,): one step's spikes ``fired`` (...) per (source tile, destination core)."""
+        s = fired.reshape(self.view).to(torch.float64)
         parts = []
         for unit in self.units:
             x = s
             for a in np.argsort([j.shape[0] / j.shape[1] for j in unit.j]).tolist():
-                x = torch.movedim(torch.movedim(x, 1 + a, -1) @ unit.j[a].T, -1, 1 + a)
-            parts.append(x.reshape(steps, -1)[:, torch.from_numpy(unit.keep)].numpy())
+                x = torch.movedim(torch.movedim(x, a, -1) @ unit.j[a].T, -1, a)
+            parts.append(x.reshape(-1)[torch.from_numpy(unit.keep)].numpy())
         if self.exp is not None:
             elem, entry, _, _ = self.exp
             n_e = int(entry.max()) + 1 if len(entry) else 0
-            flat = s.reshape(steps, -1)[:, torch.from_numpy(elem)].numpy()
-            at = (np.arange(steps)[:, None] * n_e + entry[None, :]).reshape(-1)
-            k = np.bincount(at, weights=flat.reshape(-1), minlength=steps * n_e)
-            parts.append(k.reshape(steps, n_e))
-        return np.concatenate(parts, axis=1) if parts else np.zeros((steps, 0))
+            flat = s.reshape(-1)[torch.from_numpy(elem)].numpy()
+            parts.append(np.bincount(entry, weights=flat, minlength=n_e))
+        return np.concatenate(parts) if parts else np.zeros(0)
 
     def add(self, acc: CountAccumulator, node: str, start: int, fired: torch.Tensor) -> None:
-        """Add the routing cells of every step of ``fired`` (T, ...) spikes of ``node``."""
-        k = self.counts(fired)
-        steps, n = k.shape[0], len(self.cores)
-        rows = np.arange(steps)[:, None] * n
+        """Add the routing cells of every step of ``fired`` (T, ...) spikes of ``node``.
 
-        def by(local: np.ndarray, w: np.ndarray | None) -> np.ndarray:
-            vals = k if w is None else k * w[None, :]
-            sums = np.bincount((rows + local[None, :]).reshape(-1), weights=vals.reshape(-1),
-                               minlength=steps * n)  # fmt: skip
-            return np.rint(sums).astype(np.int64)
-
-        fields = {"packets": by(self.src_local, None), "packets_in": by(self.dst_local, None)}
+        Step by step: an official-size layer has tens of millions of entries, and all steps'
+        float64 products at once took GBs.
+        """
+        n = len(self.cores)
         names = {"intra": "intra_tile_packets", "ew": "hops_ew", "ns": "hops_ns",
                  "cross": "chip_crossings"}  # fmt: skip
-        for key, name in names.items():
-            fields[name] = by(self.src_local, self.weights[key])
-        hit = (fields["packets"] > 0) | (fields["packets_in"] > 0)
-        cores = np.tile(self.cores, steps)[hit]
-        at = np.repeat(start + np.arange(steps), n)[hit]
-        acc.add_block(node, cores, at, **{f: v[hit] for f, v in fields.items()})
+        for t in range(fired.shape[0]):
+            k = self._step_counts(fired[t])
+
+            def by(local: np.ndarray, w: np.ndarray | None, k: np.ndarray = k) -> np.ndarray:
+                sums = np.bincount(local, weights=k if w is None else k * w, minlength=n)
+                return np.rint(sums).astype(np.int64)
+
+            fields = {"packets": by(self.src_local, None), "packets_in": by(self.dst_local, None)}
+            for key, name in names.items():
+                fields[name] = by(self.src_local, self.weights[key])
+            hit = (fields["packets"] > 0) | (fields["packets_in"] > 0)
+            cores = self.cores[hit]
+            at = np.full(len(cores), start + t, dtype=np.int64)
+            acc.add_block(node, cores, at, **{f: v[hit] for f, v in fields.items()})
 
 
 def _explicit_cores(dests: Dests, masks: list[list[list[np.ndarray]]]) -> np.ndarray:

@@ -71,8 +71,11 @@ def shift_left(x: torch.Tensor, shift: torch.Tensor | int) -> torch.Tensor:
     """x * 2^shift for integer shifts; a negative shift is an arithmetic right shift (floor)."""
     _require_int64(x, "shift_left input")
     s = torch.as_tensor(shift, dtype=torch.int64, device=x.device)
+    # one result tensor, written in place: at official size a synaptic sum is GBs
     left = x * torch.pow(2, s.clamp(min=0))
-    return torch.div(left, torch.pow(2, (-s).clamp(min=0)), rounding_mode="floor")
+    if bool((s < 0).any()):
+        torch.div(left, torch.pow(2, (-s).clamp(min=0)), rounding_mode="floor", out=left)
+    return left
 
 
 def align_input(
@@ -133,9 +136,10 @@ def int_conv2d(
 ) -> torch.Tensor:
     """Exact 2-D cross-correlation (torch's conv2d semantics, zero padding) on int64 NCHW.
 
-    The batch runs in slices whose im2col buffer stays under ``CONV_SLICE_BYTES``: both paths
-    lower to im2col, which for a whole official-size batch would take tens of GB. Samples are
-    independent, so slicing changes no value.
+    The batch runs in slices whose im2col buffer and float64 result stay under
+    ``CONV_SLICE_BYTES``, each written into the one int64 output: both paths lower to im2col,
+    which for a whole official-size batch would take tens of GB. Samples are independent, so
+    slicing changes no value.
     """
     _require_int64(x, "int_conv2d input")
     _require_int64(w, "int_conv2d weight")
@@ -143,13 +147,17 @@ def int_conv2d(
     path = _pick_method(fan_in_bound(x, w, fan_in), method, "int_conv2d")
     args = (stride, padding, dilation, groups)
     oh, ow = _out_size(x, w, stride, padding, dilation)
-    per_sample = 8 * fan_in * max(oh, 0) * max(ow, 0) * max(groups, 1)
+    pixels = max(oh, 0) * max(ow, 0)
+    per_sample = 8 * pixels * max(fan_in * max(groups, 1), w.shape[0])
     size = max(1, CONV_SLICE_BYTES // max(per_sample, 1))
-    return torch.cat([_conv_slice(part, w, args, path) for part in x.split(size)])
+    out = torch.empty((x.shape[0], w.shape[0], max(oh, 0), max(ow, 0)), dtype=torch.int64)
+    for start in range(0, x.shape[0], size):
+        out[start : start + size] = _conv_slice(x[start : start + size], w, args, path)
+    return out
 
 
 CONV_SLICE_BYTES = 1 << 30
-"""Largest im2col buffer one slice of `int_conv2d` may allocate."""
+"""Largest im2col buffer, or float64 result, that one slice of `int_conv2d` may allocate."""
 
 
 def _out_size(
@@ -173,7 +181,7 @@ def _conv_slice(
         # cuDNN may pick FFT/Winograd algorithms, which are not exact; the native path is GEMM
         with torch.backends.cudnn.flags(enabled=False):
             y = F.conv2d(x.double(), w.double(), None, *args)
-        return torch.round(y).long()
+        return torch.round_(y)  # exact integers; the caller's int64 copy converts them
     return _conv2d_unfold(x, w, *args)
 
 
