@@ -162,18 +162,21 @@ class Router:
                  "cross": "chip_crossings"}  # fmt: skip
         for t in range(fired.shape[0]):
             k = self._step_counts(fired[t])
-
-            def by(local: np.ndarray, w: np.ndarray | None, k: np.ndarray = k) -> np.ndarray:
-                sums = np.bincount(local, weights=k if w is None else k * w, minlength=n)
-                return np.rint(sums).astype(np.int64)
-
-            fields = {"packets": by(self.src_local, None), "packets_in": by(self.dst_local, None)}
+            fields = {
+                "packets": _core_sums(self.src_local, k, n),
+                "packets_in": _core_sums(self.dst_local, k, n),
+            }
             for key, name in names.items():
-                fields[name] = by(self.src_local, self.weights[key])
+                fields[name] = _core_sums(self.src_local, k * self.weights[key], n)
             hit = (fields["packets"] > 0) | (fields["packets_in"] > 0)
             cores = self.cores[hit]
             at = np.full(len(cores), start + t, dtype=np.int64)
             acc.add_block(node, cores, at, **{f: v[hit] for f, v in fields.items()})
+
+
+def _core_sums(local: np.ndarray, values: np.ndarray, n: int) -> np.ndarray:
+    """(n,) int64 sums of per-entry ``values`` by the entries' local core index."""
+    return np.rint(np.bincount(local, weights=values, minlength=n)).astype(np.int64)
 
 
 def _explicit_cores(dests: Dests, masks: list[list[list[np.ndarray]]]) -> np.ndarray:

@@ -150,7 +150,8 @@ def int_conv2d(
     pixels = max(oh, 0) * max(ow, 0)
     per_sample = 8 * pixels * max(fan_in * max(groups, 1), w.shape[0])
     size = max(1, CONV_SLICE_BYTES // max(per_sample, 1))
-    out = torch.empty((x.shape[0], w.shape[0], max(oh, 0), max(ow, 0)), dtype=torch.int64)
+    out = torch.empty((x.shape[0], w.shape[0], max(oh, 0), max(ow, 0)), dtype=torch.int64,
+                      device=x.device)  # fmt: skip
     for start in range(0, x.shape[0], size):
         out[start : start + size] = _conv_slice(x[start : start + size], w, args, path)
     return out
