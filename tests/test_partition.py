@@ -166,7 +166,7 @@ def test_deterministic_and_json_round_trip(small_sad: Graph, tmp_path: Path) -> 
     assert (tmp_path / "a.json").read_bytes() == (tmp_path / "b.json").read_bytes()
     loaded = Placement.load(tmp_path / "a.json")
     assert loaded == a
-    assert json.loads((tmp_path / "a.json").read_text())["schema"] == "sad_deploy.placement/1"
+    assert json.loads((tmp_path / "a.json").read_text())["schema"] == "sad_deploy.placement/2"
     core = int(a.slices[0].cores[0])
     chip, _, _ = a.positions.of(core)
     assert chip == core // a.cores_per_chip

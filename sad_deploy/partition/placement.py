@@ -13,7 +13,9 @@ every synapse op named in ``splits``, the input channels whose offset inside the
 group lies in [bounds[k], bounds[k + 1]), and sends its partial sums to the soma as graded
 spikes. Part 0 (the soma) also holds the group's direct (synapse-free) inputs.
 
-Saved as JSON with sorted keys (deterministic bytes for equal placements).
+Saved as JSON with sorted keys (deterministic bytes for equal placements); its integer arrays
+as runs of arithmetic progressions (``intruns``), which at official size is what keeps the
+file small.
 """
 
 from __future__ import annotations
@@ -26,8 +28,9 @@ from typing import Any
 import numpy as np
 
 from sad_deploy.errors import ArtifactError
+from sad_deploy.partition.intruns import pack_ints, unpack_ints
 
-SCHEMA = "sad_deploy.placement/1"
+SCHEMA = "sad_deploy.placement/2"
 
 
 @dataclass(frozen=True, slots=True, eq=False)
@@ -57,9 +60,9 @@ class SliceTable:
             "view": list(self.view),
             "tile": list(self.tile),
             "grid": list(self.grid),
-            "cores": self.cores.tolist(),
+            "cores": pack_ints(self.cores),
             "parts": self.parts,
-            "part_cores": self.part_cores.tolist() if self.parts > 1 else [],
+            "part_cores": pack_ints(self.part_cores) if self.parts > 1 else None,
             "splits": [[op, list(b)] for op, b in self.splits],
         }
 
@@ -112,7 +115,7 @@ class CorePositions:
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready dict."""
-        return {f.name: getattr(self, f.name).tolist() for f in fields(self)}
+        return {f.name: pack_ints(getattr(self, f.name)) for f in fields(self)}
 
     def of(self, core: int) -> tuple[int, int, tuple[int, int, int]]:
         """(chip, local core, global xyz) of a used core."""
@@ -226,9 +229,9 @@ class Placement:
                 t4(s["view"]),
                 t4(s["tile"]),
                 t4(s["grid"]),
-                np.asarray(s["cores"], dtype=np.int64),
+                unpack_ints(s["cores"], f"{where}: cores of {s['group']}"),
                 int(s.get("parts", 1)),
-                _part_cores(s),
+                _part_cores(s, where),
                 tuple((op, tuple(int(x) for x in b)) for op, b in s.get("splits", [])),
             )
             for s in data["slices"]
@@ -236,9 +239,7 @@ class Placement:
         p = data["positions"]
         positions = CorePositions(
             *(
-                np.asarray(p[k], dtype=np.int64).reshape(-1, 3)
-                if k == "xyz"
-                else np.asarray(p[k], dtype=np.int64)
+                unpack_ints(p[k], f"{where}: positions.{k}")
                 for k in ("core", "chip", "local", "xyz")
             )
         )
@@ -265,8 +266,7 @@ def _tuple4(v: list[int]) -> tuple[int, int, int, int]:
     return (int(v[0]), int(v[1]), int(v[2]), int(v[3]))
 
 
-def _part_cores(s: dict[str, Any]) -> np.ndarray:
-    parts = int(s.get("parts", 1))
-    if parts <= 1:
+def _part_cores(s: dict[str, Any], where: str) -> np.ndarray:
+    if int(s.get("parts", 1)) <= 1:
         return np.zeros((0, 0), dtype=np.int64)
-    return np.asarray(s["part_cores"], dtype=np.int64).reshape(len(s["cores"]), parts - 1)
+    return unpack_ints(s["part_cores"], f"{where}: part cores of {s['group']}")
