@@ -13,9 +13,8 @@ every synapse op named in ``splits``, the input channels whose offset inside the
 group lies in [bounds[k], bounds[k + 1]), and sends its partial sums to the soma as graded
 spikes. Part 0 (the soma) also holds the group's direct (synapse-free) inputs.
 
-Saved as JSON with sorted keys (deterministic bytes for equal placements); its integer arrays
-as runs of arithmetic progressions (``intruns``), which at official size is what keeps the
-file small.
+Saved as JSON with sorted keys (deterministic bytes for equal placements), the integer arrays
+as runs of arithmetic progressions (``intruns``: the official-size file is a third as large).
 """
 
 from __future__ import annotations
