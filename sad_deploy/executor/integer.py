@@ -132,18 +132,19 @@ def _lif(ctx: Context, ints: IntegerValues, node: Node, spec: NeuronSpec, ins: I
     v = torch.zeros(x.shape[1:], dtype=torch.int64) if v is None else v
     fresh = (node.name, 0) in ints.q.conversions
     in_place = not membrane and (fresh or ctx.can_overwrite(node.inputs[0], node))
-    spikes = x if in_place else torch.empty_like(x)
+    # a membrane node's spikes go nowhere: no buffer for them
+    spikes = None if membrane else x if in_place else torch.empty_like(x)
     active = torch.empty(x.shape, dtype=torch.bool)
     total = OverflowCounts()
     for t in range(x.shape[0]):
         torch.ne(x[t], 0, out=active[t])
         s, v, counts = int_lif_step(x[t], v, params, ints.num)
-        if not membrane:
+        if spikes is not None:
             spikes[t] = s
         total = total + counts
     ints.overflows[node.name] = total
     ctx.membranes[key] = v
-    if membrane:  # these neurons update, but their spikes go nowhere
+    if spikes is None:  # these neurons update, but send nothing
         step_counts(ctx, node, active, torch.zeros_like(active))
         return v.unsqueeze(0)
     if in_place:

@@ -1,9 +1,10 @@
 """Integer arrays in JSON as runs of arithmetic progressions.
 
-A placement's arrays are mostly runs: a slice's cores count up one by one, the chip of each
-core repeats for a chip's worth of cores, on-chip indices and mesh coordinates climb in
-steps. As plain JSON lists they made `placement.json` 170 MB at official size. ``pack_ints``
-writes an array (row-major for 1-D, column by column for 2-D, where the runs are) as
+Many of a placement's arrays hold runs: the chip of each used core repeats for a chip's worth
+of cores, on-chip indices and mesh coordinates climb in steps, a small group's cores count up.
+(Large groups' cores interleave with other groups' and form short runs.) As plain JSON lists
+they made the official `placement.json` 170 MB; as runs it is 54 MB. ``pack_ints`` writes an
+array (row-major for 1-D, column by column for 2-D, where the runs are) as
 
     {"shape": [...], "runs": [first_0, step_0, count_0, first_1, ...]}
 
