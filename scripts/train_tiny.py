@@ -6,9 +6,11 @@ It runs the three-stage schedule (``DEFAULT_STAGES`` and the recipe below), then
 weights on a held-out synthetic set (another seed, default scene density) and prints the metrics
 as JSON. ``--resume`` continues from the last epoch checkpoint in ``--out``. ``--official`` drops
 the recipe's deviations (margin weight 0.5, no imitation warm-up, one lr, clip everything,
-default vehicle density, vehicle class weight 2, no cost-volume target, no oracle refinement).
+default vehicle density, vehicle class weight 2, no cost-volume target, no oracle refinement,
+no depth supervision).
 ``--margin-weight``, ``--costvolume-weight``, ``--costvolume-radius`` and
-``--oracle-refine / --no-oracle-refine`` override those recipe fields; with ``--init-from W
+``--oracle-refine / --no-oracle-refine`` and ``--depth-supervision / --no-depth-supervision``
+override those recipe fields; with ``--init-from W
 --stages planning:1:LR`` they run a planning fine-tune of W. ``--zero-residual`` zeroes the
 planning decoder's last Linear after ``--init-from`` (for weights trained without the config's
 residual refinement, whose decoder outputs absolute positions).
@@ -44,6 +46,7 @@ RECIPE = {
     "vehicle_weight": 10.0,  # official 2: vehicles stayed below p = 0.5 everywhere
     "costvolume_weight": 1.0,  # dense target for the cost volume (the margin never reaches it)
     "oracle_refine": True,  # the SGRU learns to refine the candidate nearest the gt
+    "depth_supervision": True,  # depth CE on the lift (official option GT_DEPTH, off in SAD)
 }
 # Not in the recipe: ``--spike-margin-weight 30`` (train.margins) cut the float model's spike
 # flips under 1e-6 weight noise 10x, but not those of BN folding or 8-bit weights, and cost
@@ -67,6 +70,8 @@ OVERRIDABLE = (
     "spike_margin_weight",
     "spike_margin_width",
 )
+# Recipe switches with --key / --no-key flags.
+SWITCHES = ("oracle_refine", "depth_supervision")
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
@@ -86,7 +91,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--init-from", type=str, default=None, help="start from these weights")
     for key in OVERRIDABLE:
         parser.add_argument(f"--{key.replace('_', '-')}", type=float, default=None)
-    parser.add_argument("--oracle-refine", action=argparse.BooleanOptionalAction, default=None)
+    for key in SWITCHES:
+        flag = f"--{key.replace('_', '-')}"
+        parser.add_argument(flag, action=argparse.BooleanOptionalAction, default=None)
     parser.add_argument("--zero-residual", action="store_true", help="after --init-from")
     return parser.parse_args(argv)
 
@@ -94,8 +101,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 def build_config(args: argparse.Namespace) -> TrainConfig:
     """The TrainConfig of the parsed command line: recipe (or official), then overrides."""
     overrides = {key: getattr(args, key) for key in OVERRIDABLE if getattr(args, key) is not None}
-    if args.oracle_refine is not None:
-        overrides["oracle_refine"] = args.oracle_refine
+    overrides |= {key: getattr(args, key) for key in SWITCHES if getattr(args, key) is not None}
     return TrainConfig(
         model="tiny",
         n_train=args.n_train,

@@ -124,7 +124,13 @@ def test_trajectory_l1_weights_and_planning_total() -> None:
 def test_uncertainty_weighting_value_and_gradient() -> None:
     weighting = UncertaintyWeighting()
     names = {name for name, _ in weighting.named_parameters()}
-    assert names == {"segmentation_weight", "pedestrian_weight", "hdmap_weight", "planning_weight"}
+    assert names == {
+        "segmentation_weight",
+        "pedestrian_weight",
+        "hdmap_weight",
+        "planning_weight",
+        "depths_weight",
+    }
     seg_w, plan_w = weighting.log_weight("segmentation"), weighting.log_weight("planning")
     with torch.no_grad():
         seg_w.fill_(0.3)

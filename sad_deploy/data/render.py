@@ -290,14 +290,23 @@ def _add_noise(rgb: np.ndarray, options: RenderOptions, rng: np.random.Generator
     return rgb * gain + noise * np.float32(options.noise_std * np.sqrt(6.0))
 
 
-def render_frame(
+@dataclass(frozen=True, slots=True)
+class RenderedFrame:
+    """One frame of every camera: RGB in [0, 1], agent ids (-1 = none) and z-depth (inf = sky)."""
+
+    image: np.ndarray  # (N, 3, H, W) float32
+    ids: np.ndarray  # (N, H, W) int32
+    depth: np.ndarray  # (N, H, W) float64, camera z (the rays are scaled to z = 1)
+
+
+def render_views(
     scene: Scene,
     rig: Rig,
     frame: int,
     options: RenderOptions,
     rng: np.random.Generator | None = None,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Render one frame: RGB (N, 3, H, W) float32 in [0, 1] and agent ids (N, H, W) (-1 = none)."""
+) -> RenderedFrame:
+    """Render one frame into every camera of the rig."""
     canvas = _background(scene, frame, rig, options.max_distance)
     _cast_boxes(scene, frame, rig, canvas, options.max_distance)
     n_cam = rig.rays_ego.shape[0]
@@ -306,4 +315,20 @@ def render_frame(
     if rng is not None and (options.noise_std > 0 or options.brightness_jitter > 0):
         rgb = _add_noise(rgb, options, rng)
     image = np.clip(rgb, 0.0, 1.0).reshape(n_cam, h, w, 3).transpose(0, 3, 1, 2)
-    return np.ascontiguousarray(image, dtype=np.float32), canvas.ids.reshape(n_cam, h, w)
+    return RenderedFrame(
+        np.ascontiguousarray(image, dtype=np.float32),
+        canvas.ids.reshape(n_cam, h, w),
+        canvas.depth.reshape(n_cam, h, w),
+    )
+
+
+def render_frame(
+    scene: Scene,
+    rig: Rig,
+    frame: int,
+    options: RenderOptions,
+    rng: np.random.Generator | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Render one frame: RGB (N, 3, H, W) float32 in [0, 1] and agent ids (N, H, W) (-1 = none)."""
+    views = render_views(scene, rig, frame, options, rng)
+    return views.image, views.ids

@@ -68,6 +68,8 @@ class SceneConfig:
     max_view_distance: float = 150.0
     ignore_index: int = 255
     centerness_sigma: float = 3.0
+    # Depth-bin targets of the lift (the ``depth`` field) for these bins; None: no such field.
+    depth_bound: Bound | None = None
 
     def __post_init__(self) -> None:
         checks = (

@@ -16,6 +16,7 @@ One sample (`make_sample`), for S = past_frames, F = future_frames, N cameras, M
     sample_trajectory  (M, F+1, 3)     float32  sorted by final lateral x
     target_point       (2,)            float32  zeros, as nuScenes
     command            str             LEFT / FORWARD / RIGHT
+    depth              (S, N, H/8, W/8) int64  depth bin per frustum column (``depth_bound`` only)
 
 BEV cell (i, j) is at x = x0 + i*dx, y = y0 + j*dy in the present ego frame. ``collate`` adds the
 batch axis; ``save_scene`` / ``load_scene`` store one sample as safetensors, strings in metadata.
@@ -33,9 +34,10 @@ from safetensors import SafetensorError, safe_open
 from safetensors.torch import save_file
 
 from sad_deploy.data.camera import Rig, build_rig
+from sad_deploy.data.depth import depth_targets
 from sad_deploy.data.geometry import invert_rigid, mat2pose_vec, planar_pose_matrix
 from sad_deploy.data.labels import expert_trajectory, hd_map, instance_targets, object_labels
-from sad_deploy.data.render import RenderOptions, render_frame
+from sad_deploy.data.render import RenderOptions, render_views
 from sad_deploy.data.sampler import command_from_trajectory, sample_trajectories
 from sad_deploy.data.scene import Scene, SceneConfig, generate_scene
 from sad_deploy.errors import DataError
@@ -74,13 +76,17 @@ def _camera_inputs(
     options = RenderOptions(
         config.max_view_distance, config.image_noise_std, config.brightness_jitter
     )
-    images = [render_frame(scene, rig, t, options, rng)[0] for t in range(config.past_frames)]
+    views = [render_views(scene, rig, t, options, rng) for t in range(config.past_frames)]
     s = config.past_frames
-    return {
-        "image": normalise_image(np.stack(images)),
+    arrays = {
+        "image": normalise_image(np.stack([v.image for v in views])),
         "intrinsics": np.broadcast_to(rig.intrinsics, (s, *rig.intrinsics.shape)),
         "extrinsics": np.broadcast_to(rig.extrinsics, (s, *rig.extrinsics.shape)),
     }
+    if config.depth_bound is not None:
+        bound, ignore = config.depth_bound, config.ignore_index
+        arrays["depth"] = np.stack([depth_targets(v.depth, bound, ignore) for v in views])
+    return arrays
 
 
 def sample_from_scene(

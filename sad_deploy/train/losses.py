@@ -224,8 +224,29 @@ def uncertainty_weighted(loss: torch.Tensor, log_weight: torch.Tensor) -> torch.
     return loss / (2.0 * torch.exp(log_weight)) + 0.5 * log_weight
 
 
-# Task names of the Planning config, in the trainer's order.
-SAD_TASKS: tuple[str, ...] = ("segmentation", "pedestrian", "hdmap", "planning")
+def depth_loss(
+    logits: torch.Tensor, target: torch.Tensor, ignore_index: int = IGNORE_INDEX
+) -> torch.Tensor:
+    """Cross-entropy of depth logits (B, S, N, D, h, w) against bins (B, S, N, h, w).
+
+    The mean is over the labelled columns only (``ignore_index`` marks the rest: sky, and
+    surfaces beyond the bins); with none labelled the loss is 0 and passes no gradient.
+    """
+    if logits.dim() != 6 or target.shape != logits.shape[:3] + logits.shape[4:]:
+        raise DataError(
+            f"depth logits {tuple(logits.shape)} and targets {tuple(target.shape)} must be "
+            "(B, S, N, D, h, w) and (B, S, N, h, w)"
+        )
+    flat = logits.flatten(0, 2)
+    labels = target.flatten(0, 2).to(torch.long)
+    if not bool((labels != ignore_index).any()):
+        return flat.sum() * 0.0
+    return F.cross_entropy(flat, labels, ignore_index=ignore_index)
+
+
+# Task names of the uncertainty weighting, in the official trainer's order ("depths": the
+# official GT_DEPTH option's depth supervision).
+SAD_TASKS: tuple[str, ...] = ("segmentation", "pedestrian", "hdmap", "planning", "depths")
 
 
 class UncertaintyWeighting(nn.Module):

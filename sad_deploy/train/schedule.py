@@ -23,6 +23,7 @@ from sad_deploy.errors import ConfigError
 from sad_deploy.sad.model import SAD
 from sad_deploy.train.losses import (
     cost_volume_loss,
+    depth_loss,
     hdmap_loss,
     segmentation_loss,
     trajectory_l1_loss,
@@ -63,6 +64,7 @@ class LossRecipe:
     costvolume_radius: float = 4.0
     oracle_refine: bool = False
     vehicle_weight: float | None = None  # class-1 CE weight of vehicles (official 2.0)
+    depth_supervision: bool = False  # the "depths" task (official GT_DEPTH: False)
 
 
 class StageConfig(BaseModel):
@@ -115,6 +117,9 @@ class TrainConfig(BaseModel):
     vehicle_weight: float | None = Field(None, gt=0)  # vehicle class weight; None: official 2
     spike_margin_weight: float = Field(0.0, ge=0)  # train.margins regulariser (official: none)
     spike_margin_width: float = Field(0.1, gt=0)  # distance from threshold where it stops
+    # Cross-entropy of the lift's depth logits against the renderer's depth (the official
+    # LIFT.GT_DEPTH option, off in SAD; its lidar target is exact depth here).
+    depth_supervision: bool = False
 
     stages: tuple[StageConfig, ...] = (
         StageConfig(name="perception", epochs=2, lr=1e-3),
@@ -131,6 +136,7 @@ class TrainConfig(BaseModel):
             self.costvolume_radius,
             self.oracle_refine,
             self.vehicle_weight,
+            self.depth_supervision,
         )
 
     def check(self) -> TrainConfig:
@@ -289,6 +295,18 @@ def planning_task_loss(
     return loss
 
 
+def _depth_task(output: Mapping[str, torch.Tensor | None], batch: Batch) -> torch.Tensor:
+    logits = output["depth_prediction"]
+    if logits is None:
+        raise ConfigError("depth supervision needs the model's depth_prediction output")
+    if "depth" not in batch:
+        raise ConfigError(
+            "depth supervision needs a 'depth' field in the batch: render the scenes with "
+            "SceneConfig.depth_bound set (the trainer does when depth_supervision is on)"
+        )
+    return depth_loss(logits, _tensor(batch, "depth"))
+
+
 def task_losses(
     model: SAD,
     batch: Batch,
@@ -326,6 +344,8 @@ def task_losses(
     if hd_logits is None:
         raise ConfigError("the model gave no 'hdmap' output; enable the HD-map head")
     losses["hdmap"] = hdmap_loss(hd_logits, _tensor(batch, "hdmap"))
+    if recipe.depth_supervision:
+        losses["depths"] = _depth_task(output, batch)
     if stage.planning:
         losses["planning"] = planning_task_loss(model, output, batch, margin_weight, recipe)
     elif imitation_warmup:

@@ -32,7 +32,7 @@ from sad_deploy.errors import CheckpointError, ConfigError
 from sad_deploy.sad import build_model, load_checkpoint, save_checkpoint
 from sad_deploy.sad.model import SAD
 from sad_deploy.sad.planning import Planning
-from sad_deploy.train.cache import CachedDataset, scene_config_for
+from sad_deploy.train.cache import CachedDataset, bev_bound, scene_config_for
 from sad_deploy.train.losses import UncertaintyWeighting
 from sad_deploy.train.margins import spike_margins
 from sad_deploy.train.schedule import Batch, StageConfig, TrainConfig, task_losses
@@ -297,6 +297,8 @@ def train(
     scenes = scene_config_for(run.model.cfg)
     if config.vehicle_density is not None:
         scenes = dataclasses.replace(scenes, vehicle_density=config.vehicle_density)
+    if config.depth_supervision:
+        scenes = dataclasses.replace(scenes, depth_bound=bev_bound(run.model.cfg.lift.d_bound))
     dataset = CachedDataset(scenes, config.n_train, config.train_seed, config.cache_dir)
     with _progress(console) as progress:
         budget = [-1 if max_epochs is None else max_epochs]  # -1: no limit
