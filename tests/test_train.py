@@ -328,3 +328,16 @@ def test_init_from_starts_at_the_given_weights(small_yaml: Path, tmp_path: Path)
     expected = load_file(str(tmp_path / "init.safetensors"))
     assert out.keys() == expected.keys()
     assert all(torch.equal(out[k], expected[k]) for k in out)
+
+
+def test_evaluate_module_runs_without_a_runpy_warning() -> None:
+    import subprocess
+    import sys
+
+    import sad_deploy.train as package
+
+    assert all(getattr(package, name) is not None for name in package.__all__)
+    cmd = [sys.executable, "-W", "error::RuntimeWarning", "-m", "sad_deploy.train.evaluate", "-h"]
+    done = subprocess.run(cmd, capture_output=True, text=True, check=False)
+    assert done.returncode == 0, done.stderr
+    assert "--weights" in done.stdout
