@@ -14,7 +14,6 @@ import numpy as np
 
 from sad_deploy.counts import OpCounts
 from sad_deploy.counts.core_steps import CoreSteps
-from sad_deploy.counts.ops import FIELD_NAMES
 from sad_deploy.energy import MAC_RULES, Ledger, MacSite
 from sad_deploy.errors import ExecutionError
 from sad_deploy.latency_clock import Clock
@@ -84,23 +83,28 @@ def unit_costs(led: Ledger, total: OpCounts, site: MacSite) -> dict[str, float]:
 def _cell_times(
     cells: CoreSteps, t: Mapping[str, float], site: MacSite, neuron: str
 ) -> tuple[np.ndarray, np.ndarray]:
-    """(compute, network) ns of every cell, in the order of the module docstring's sums."""
-    col = {f: cells.column(f) for f in FIELD_NAMES}
-    a, i = col["neuron_updates_active"], col["neuron_updates_inactive"]
+    """(compute, network) ns of every cell, in the order of the module docstring's sums.
+
+    One count column at a time, in its narrow type, and absent ones skipped (adding 0.0 is
+    exact): an official run has ~4e7 cells, and all 16 fields as int64 took ~5 GB at once.
+    """
+    a, i = cells.cols.column("neuron_updates_active"), cells.cols.column("neuron_updates_inactive")
     compute = _NEURON_TIME[neuron](a, i, t["neuron_update_active"], t["neuron_update_inactive"])
-    compute = compute + _weighted(col, t, _COMPUTE)
+    del a, i
+    compute += _weighted(cells, t, _COMPUTE)  # in place: the same rounding as compute + w
     rule = MAC_RULES[site]
-    if rule.core_field is not None:
-        compute = compute + col[rule.core_field] * t[rule.event]
-    return compute, _weighted(col, t, _NETWORK)
+    if rule.core_field is not None and rule.core_field in cells.cols.fields:
+        compute += cells.cols.column(rule.core_field) * t[rule.event]
+    return compute, _weighted(cells, t, _NETWORK)
 
 
 def _weighted(
-    col: Mapping[str, np.ndarray], t: Mapping[str, float], terms: Sequence[tuple[str, str]]
+    cells: CoreSteps, t: Mapping[str, float], terms: Sequence[tuple[str, str]]
 ) -> np.ndarray:
-    out = np.zeros(len(next(iter(col.values()))), dtype=np.float64)
+    out = np.zeros(cells.cols.n, dtype=np.float64)
     for e, f in terms:
-        out = out + col[f] * t[e]
+        if f in cells.cols.fields:
+            out += cells.cols.column(f) * t[e]
     return out
 
 
