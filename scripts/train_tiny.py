@@ -6,14 +6,13 @@ It runs the three-stage schedule (``DEFAULT_STAGES`` and the recipe below), then
 weights on a held-out synthetic set (another seed, default scene density) and prints the metrics
 as JSON. ``--resume`` continues from the last epoch checkpoint in ``--out``. ``--official`` drops
 the recipe's deviations (margin weight 0.5, no imitation warm-up, one lr, clip everything,
-default vehicle density, vehicle class weight 2, no cost-volume target, no oracle refinement,
-no depth supervision).
+default vehicle density, vehicle class weight 2, no cost-volume target, no oracle refinement).
 ``--margin-weight``, ``--costvolume-weight``, ``--costvolume-radius`` and
-``--oracle-refine / --no-oracle-refine`` and ``--depth-supervision / --no-depth-supervision``
-override those recipe fields; with ``--init-from W
+``--oracle-refine / --no-oracle-refine`` override those recipe fields; with ``--init-from W
 --stages planning:1:LR`` they run a planning fine-tune of W. ``--zero-residual`` zeroes the
 planning decoder's last Linear after ``--init-from`` (for weights trained without the config's
-residual refinement, whose decoder outputs absolute positions).
+residual refinement, whose decoder outputs absolute positions). ``--depth-supervision`` adds
+the depth cross-entropy of the official ``GT_DEPTH`` option (off in the recipe, as in SAD).
 """
 
 from __future__ import annotations
@@ -46,8 +45,9 @@ RECIPE = {
     "vehicle_weight": 10.0,  # official 2: vehicles stayed below p = 0.5 everywhere
     "costvolume_weight": 1.0,  # dense target for the cost volume (the margin never reaches it)
     "oracle_refine": True,  # the SGRU learns to refine the candidate nearest the gt
-    "depth_supervision": True,  # depth CE on the lift (official option GT_DEPTH, off in SAD)
 }
+# Not in the recipe: ``--depth-supervision`` (the official GT_DEPTH option) changed the
+# held-out vehicle IoU by < 0.001 in a 1000-step run (models/tiny/MODEL_CARD.md).
 # Not in the recipe: ``--spike-margin-weight 30`` (train.margins) cut the float model's spike
 # flips under 1e-6 weight noise 10x, but not those of BN folding or 8-bit weights, and cost
 # drivable / lane IoU (models/tiny/MODEL_CARD.md, "Robustness experiment").

@@ -164,9 +164,9 @@ def test_training_command_overrides_recipe_fields() -> None:
     assert not default.zero_residual and default.oracle_refine is True
     fine_tune = script.build_config(script.parse_args(["--zero-residual", "--no-oracle-refine"]))
     assert fine_tune.zero_residual and fine_tune.oracle_refine is False
-    assert default.depth_supervision and not official.depth_supervision
-    control = script.build_config(script.parse_args(["--no-depth-supervision"]))
-    assert control.depth_supervision is False and control.oracle_refine is True
+    assert not default.depth_supervision and not official.depth_supervision
+    depth = script.build_config(script.parse_args(["--depth-supervision"]))
+    assert depth.depth_supervision is True and depth.oracle_refine is True
 
 
 def test_zero_residual_restarts_the_refinement_from_the_selection() -> None:
