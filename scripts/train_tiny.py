@@ -69,6 +69,8 @@ OVERRIDABLE = (
     "costvolume_radius",
     "spike_margin_weight",
     "spike_margin_width",
+    "vehicle_weight",
+    "vehicle_density",
 )
 # Recipe switches with --key / --no-key flags.
 SWITCHES = ("oracle_refine", "depth_supervision")

@@ -165,6 +165,10 @@ def test_training_command_overrides_recipe_fields() -> None:
     fine_tune = script.build_config(script.parse_args(["--zero-residual", "--no-oracle-refine"]))
     assert fine_tune.zero_residual and fine_tune.oracle_refine is False
     assert not default.depth_supervision and not official.depth_supervision
+    weighted = script.build_config(script.parse_args(["--vehicle-weight", "3"]))
+    assert (
+        weighted.vehicle_weight == 3.0 and default.vehicle_weight == script.RECIPE["vehicle_weight"]
+    )
     depth = script.build_config(script.parse_args(["--depth-supervision"]))
     assert depth.depth_supervision is True and depth.oracle_refine is True
 
