@@ -324,3 +324,21 @@ def test_official_preset_shapes() -> None:
     assert s["image"].shape == (3, 6, 3, 224, 480)  # type: ignore[union-attr]
     assert s["segmentation"].shape == (9, 1, 200, 200)  # type: ignore[union-attr]
     assert s["hdmap"].shape == (2, 200, 200)  # type: ignore[union-attr]
+
+
+def test_shipped_sample_scene_is_a_fresh_render() -> None:
+    # The tiny model's sample scene is validation sample 0 (seed 1): a generator change that
+    # moved it would silently change every figure computed on it.
+    from sad_deploy.sad.config import SADConfig
+    from sad_deploy.train.cache import scene_config_for
+
+    path = Path(__file__).resolve().parents[1] / "models" / "tiny" / "sample_scene.safetensors"
+    shipped = load_scene(path)
+    fresh = SyntheticDataset(scene_config_for(SADConfig.load("tiny")), 1, seed=1)[0]
+    assert set(fresh) == set(shipped)
+    for key, value in fresh.items():
+        twin = shipped[key]
+        if isinstance(value, torch.Tensor):
+            assert isinstance(twin, torch.Tensor) and torch.equal(value, twin), key
+        else:
+            assert value == twin, key

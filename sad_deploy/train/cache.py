@@ -6,7 +6,6 @@ Generation runs at ~25 samples/s/core, a training step at ~1 s, so the set is re
 
 from __future__ import annotations
 
-import dataclasses
 import hashlib
 from pathlib import Path
 
@@ -33,19 +32,7 @@ def bev_bound(values: tuple[float, ...] | list[float]) -> tuple[float, float, fl
 
 def scene_config_for(cfg: SADConfig) -> SceneConfig:
     """The synthetic scene config whose images, intrinsics, frames and BEV grid fit ``cfg``."""
-    h, w = cfg.image.final_dim
-    return dataclasses.replace(
-        SceneConfig.tiny(),
-        image_hw=(h, w),
-        resize_scale=cfg.image.resize_scale,
-        top_crop=cfg.image.top_crop,
-        camera_names=tuple(cfg.image.names),
-        past_frames=cfg.time_receptive_field,
-        future_frames=cfg.n_future_frames,
-        x_bound=bev_bound(cfg.lift.x_bound),
-        y_bound=bev_bound(cfg.lift.y_bound),
-        n_trajectories=cfg.planning.sample_num,
-    )
+    return SceneConfig.for_model(cfg)
 
 
 class CachedDataset(torch.utils.data.Dataset[Sample]):
