@@ -253,6 +253,10 @@ def test_align_input_applies_exponent_and_act_shift() -> None:
     assert out.reshape(-1).tolist() == [3 * 64, -3 * 256, math.floor(5 / 4)]
     lin = align_input(torch.tensor([[1, -1]]), torch.tensor([1, -6]), act_shift=6, channel_axis=-1)
     assert lin.tolist() == [[128, -1]]
+    fresh = acc.clone()
+    inplace = align_input(fresh, torch.tensor([0, 2, -8]), act_shift=6, inplace=True)
+    assert inplace.data_ptr() == fresh.data_ptr() and torch.equal(inplace, out)
+    assert acc.reshape(-1).tolist() == [3, -3, 5]  # the default leaves its input alone
 
 
 # ----------------------------------------------------------------------------- calibration

@@ -103,9 +103,11 @@ def _synapse(ctx: Context, ints: IntegerValues, node: Node, spec: SynapseSpec, i
     acc = _accumulate(ctx, node, spec, ins[0])
     exps = torch.tensor(spec.exponents if spec.per_channel else spec.exponents[0])
     conv = isinstance(node.op, Conv2d)
-    out = align_input(acc, exps, ints.num.act_shift, channel_axis=2 if conv else -1)
-    if spec.bias is not None:  # in place: ``out`` is align_input's fresh result
+    # In place: ``acc`` is this node's fresh sum (GBs of int64 in the official encoder stem).
+    out = align_input(acc, exps, ints.num.act_shift, channel_axis=2 if conv else -1, inplace=True)
+    if spec.bias is not None:  # in place: ``out`` is this node's own tensor
         out += ctx.params[spec.bias].long().reshape((-1, 1, 1) if conv else (-1,))
+    ctx.owned.add(node.name)  # a view of a fresh kernel result: its one reader may overwrite it
     return out
 
 

@@ -67,32 +67,44 @@ def fit_bits(x: torch.Tensor, bits: int, mode: OverflowMode) -> tuple[torch.Tens
     return OVERFLOW_TABLE[mode](x, bits)
 
 
-def shift_left(x: torch.Tensor, shift: torch.Tensor | int) -> torch.Tensor:
-    """x * 2^shift for integer shifts; a negative shift is an arithmetic right shift (floor)."""
+def shift_left(
+    x: torch.Tensor, shift: torch.Tensor | int, *, inplace: bool = False
+) -> torch.Tensor:
+    """x * 2^shift for integer shifts; a negative shift is an arithmetic right shift (floor).
+
+    ``inplace`` overwrites ``x`` (the shift must broadcast to its shape): a fresh synaptic sum
+    at official size is GBs, and a copy would hold it twice.
+    """
     _require_int64(x, "shift_left input")
     s = torch.as_tensor(shift, dtype=torch.int64, device=x.device)
-    # one result tensor, written in place: at official size a synaptic sum is GBs
-    left = x * torch.pow(2, s.clamp(min=0))
+    scale = torch.pow(2, s.clamp(min=0))
+    left = x.mul_(scale) if inplace else x * scale
     if bool((s < 0).any()):
         torch.div(left, torch.pow(2, (-s).clamp(min=0)), rounding_mode="floor", out=left)
     return left
 
 
 def align_input(
-    acc: torch.Tensor, exponent: torch.Tensor | int, act_shift: int, channel_axis: int = 1
+    acc: torch.Tensor,
+    exponent: torch.Tensor | int,
+    act_shift: int,
+    channel_axis: int = 1,
+    *,
+    inplace: bool = False,
 ) -> torch.Tensor:
     """Scale a synaptic sum into current units: acc * 2^(exponent + act_shift).
 
     ``exponent`` is a scalar or one exponent per output channel (broadcast along
     ``channel_axis``: 1 for NCHW conv outputs, -1 for linear outputs). With exponent >=
     -act_shift the shift is an exact left shift; otherwise low bits are dropped by a floor shift.
+    ``inplace`` overwrites ``acc`` (for a sum nothing else reads).
     """
     e = torch.as_tensor(exponent, dtype=torch.int64, device=acc.device)
     if e.ndim == 1:
         shape = [1] * acc.ndim
         shape[channel_axis] = e.numel()
         e = e.reshape(shape)
-    return shift_left(acc, e + act_shift)
+    return shift_left(acc, e + act_shift, inplace=inplace)
 
 
 def fan_in_bound(x: torch.Tensor, w: torch.Tensor, fan_in: int) -> int:
