@@ -261,13 +261,9 @@ def test_html_embeds_every_figure_as_a_decodable_png() -> None:
 
 
 def test_generated_docs_are_current() -> None:
-    import importlib.util
+    from tests.scripts_loader import load_script
 
-    path = Path(__file__).resolve().parents[1] / "scripts" / "gen_docs.py"
-    spec = importlib.util.spec_from_file_location("gen_docs", path)
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
+    module = load_script("gen_docs")
     for doc, text in module.outputs().items():
         assert doc.read_text() == text, f"{doc} is stale: run scripts/gen_docs.py"
     assert "| `LIF` |" in (DOCS_SCHEMA.parent / "ir_ops.md").read_text()

@@ -144,14 +144,9 @@ def test_train_config_carries_the_recipe() -> None:
 
 
 def test_training_command_overrides_recipe_fields() -> None:
-    import importlib.util
-    from pathlib import Path
+    from tests.scripts_loader import load_script
 
-    path = Path(__file__).resolve().parents[1] / "scripts" / "train_tiny.py"
-    spec = importlib.util.spec_from_file_location("train_tiny", path)
-    assert spec is not None and spec.loader is not None
-    script = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(script)
+    script = load_script("train_tiny")
     default = script.build_config(script.parse_args([]))
     assert default.costvolume_weight == script.RECIPE["costvolume_weight"]
     args = ["--costvolume-weight", "3", "--costvolume-radius", "10", "--init-from", "w.st"]

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import importlib.util
-from pathlib import Path
 from types import ModuleType
 
 import pytest
@@ -15,17 +13,13 @@ from sad_deploy.sad.model import SAD
 from sad_deploy.train.cache import CachedDataset, scene_config_for
 from sad_deploy.train.schedule import Batch, forward_batch
 from sad_deploy.train.trainer import init_weights
+from tests.scripts_loader import load_script
 from tests.test_train import flushed, one_thread, small_config  # noqa: F401 (autouse fixtures)
 
 
 @pytest.fixture(scope="module")
 def script() -> ModuleType:
-    path = Path(__file__).resolve().parents[1] / "scripts" / "vehicle_iou_frames.py"
-    spec = importlib.util.spec_from_file_location("vehicle_iou_frames", path)
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_script("vehicle_iou_frames")
 
 
 def test_summary_hand_values(script: ModuleType) -> None:
