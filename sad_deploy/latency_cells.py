@@ -90,7 +90,6 @@ def _cell_times(
     """
     a, i = cells.cols.column("neuron_updates_active"), cells.cols.column("neuron_updates_inactive")
     compute = _NEURON_TIME[neuron](a, i, t["neuron_update_active"], t["neuron_update_inactive"])
-    del a, i
     compute += _weighted(cells, t, _COMPUTE)  # in place: the same rounding as compute + w
     rule = MAC_RULES[site]
     if rule.core_field is not None and rule.core_field in cells.cols.fields:
